@@ -154,8 +154,9 @@ def export_gltf(context, objects, path: str, fmt: str = "GLTF_SEPARATE", materia
 
 def export(context, objects, filepath: str, *, npz: bool = True, gltf: bool = True,
            gltf_format: str = "GLTF_SEPARATE", include_lighting: bool = True, log=None,
-           vertex_colors: bool = True) -> dict:
-    """Write the export for ``objects`` (baked meshes). Returns the sidecar dict (with paths)."""
+           vertex_colors: bool = True, **_ignored) -> dict:
+    """Write the transfer export for ``objects`` (baked meshes; their LDPRT lobes as a section).
+    Returns the sidecar dict (with paths). Options of other products' exports are ignored."""
     from . import lighting, products
 
     writer = products.get(EXPORTERS["sh_transfer"].kind).writer
@@ -329,3 +330,24 @@ EXPORTERS["ldprt"] = export_ldprt.exporter()
 from . import texel_export  # noqa: E402  (sh_transfer_texel: EXR images + sidecar)
 
 EXPORTERS["sh_transfer_texel"] = texel_export.exporter()
+
+
+# LDPRT lobes travel inside the transfer export (a sidecar section and glTF tangents).
+_SECTION_OF = {"ldprt": "sh_transfer"}
+
+
+def export_products(context, objects, filepath: str, log=None, **options) -> dict:
+    """Every product's export for the ``objects`` that carry it, side by side next to
+    ``filepath``: ``{kind: sidecar}`` (``STEM.json`` transfer + LDPRT, ``STEM.volumes.json``
+    probe volumes, ``STEM.texels.json`` texel images). ``options`` go to every exporter, each
+    taking the ones it knows. ``ValueError`` when none of the objects is baked."""
+    from . import products
+
+    done = {}
+    for kind, exporter in EXPORTERS.items():
+        if kind in _SECTION_OF or not any(products.is_baked(o, kind) for o in objects):
+            continue
+        done[kind] = exporter.export(context, objects, filepath, log=log, **options)
+    if not done:
+        raise ValueError("none of the objects has a PRT bake")
+    return done

@@ -1,4 +1,8 @@
-"""``prt.export_bake``: baked PRT → JSON sidecar + per-object .npz + glTF (see addon/export.py)."""
+"""``prt.export_bake``: every baked product of the chosen objects → its sidecar and files
+(transfer + LDPRT: JSON + .npz + glTF; probe volumes: .volumes.json + .npz + EXR atlas; texel
+bakes: .texels.json + EXR images; see addon/export.py)."""
+import os
+
 import bpy
 from bpy_extras.io_utils import ExportHelper
 
@@ -10,8 +14,9 @@ from . import common
 class PRT_OT_export_bake(bpy.types.Operator, ExportHelper):
     bl_idname = "prt.export_bake"
     bl_label = "Export PRT Bake"
-    bl_description = ("Export baked PRT transfer: a JSON sidecar (convention, packing), one .npz per "
-                      "object and a glTF with _PRT_* vertex attributes")
+    bl_description = ("Export every PRT bake of the chosen objects: transfer (a JSON sidecar, one .npz per "
+                      "object, a glTF with _PRT_* vertex attributes), probe volumes (.npz + EXR atlas) and "
+                      "texel images (EXR), each product with its own sidecar")
     bl_options = {'PRESET'}
 
     filename_ext = ".json"
@@ -55,13 +60,16 @@ class PRT_OT_export_bake(bpy.types.Operator, ExportHelper):
             return {'CANCELLED'}
         log = Log()
         try:
-            export.export(context, objs, self.filepath, npz=self.write_npz, gltf=self.write_gltf,
-                          gltf_format=self.gltf_format, include_lighting=self.include_lighting, log=log,
-                          vertex_colors=self.vertex_colors)
+            done = export.export_products(context, objs, self.filepath, npz=self.write_npz,
+                                          gltf=self.write_gltf, gltf_format=self.gltf_format,
+                                          include_lighting=self.include_lighting, log=log,
+                                          vertex_colors=self.vertex_colors)
         except (ValueError, RuntimeError, OSError) as ex:
             self.report({'ERROR'}, f"PRT export failed: {ex}")
             return {'CANCELLED'}
         common.report_log(self, log)
+        files = [os.path.basename(side.get("paths", {}).get("json", "")) or kind for kind, side in done.items()]
+        self.report({'INFO'}, "Exported " + ", ".join(files))
         return {'FINISHED'}
 
 

@@ -132,6 +132,31 @@ def test_export_writes_npz_the_core_reads(m, clean_scene, addon, tmp_path):
     assert (tmp_path / e["exr"]).is_file() and (tmp_path / "out.volumes.json").is_file()
 
 
+def test_export_operator_exports_every_product_side_by_side(m, clean_scene, addon, tmp_path):
+    """``prt.export_bake`` is the one export of the UI: a scene whose only bake is a probe
+    volume exports it (it used to fail with "none of the objects has a PRT bake"), and with a
+    transfer-baked mesh beside it both sidecars are written next to each other."""
+    import preview_scenes as PS
+
+    scene = clean_scene
+    ground, wall, vol, spheres = _small(addon, scene)
+    V.S.select(vol)
+    assert bpy.ops.prt.bake_volume() == {"FINISHED"}
+    path = tmp_path / "out" / "bake.json"
+    assert bpy.ops.prt.export_bake(filepath=str(path), scope="ALL", write_gltf=False) == {"FINISHED"}
+    side = json.loads((tmp_path / "out" / "bake.volumes.json").read_text())
+    assert [e["name"] for e in side["volumes"]] == [vol.name]
+    loaded = m.volume_ops.Volume.load(tmp_path / "out" / side["volumes"][0]["npz"])
+    assert loaded.matrix.shape[:3] == tuple(V.RES)
+    assert not path.exists()                       # no transfer bake: no transfer sidecar
+    grid, _ = PS.baked_grid(addon, 3, name="Alpha", location=(0.0, 3.0, 0.0))
+    assert bpy.ops.prt.export_bake(filepath=str(path), scope="ALL", write_gltf=False) == {"FINISHED"}
+    transfer = json.loads(path.read_text())
+    assert [e["name"] for e in transfer["objects"]] == ["Alpha"]
+    assert (path.parent / transfer["objects"][0]["npz"]).is_file()
+    assert json.loads((tmp_path / "out" / "bake.volumes.json").read_text())["volumes"][0]["name"] == vol.name
+
+
 # ---------------------------------------------------------------- bad input
 def test_bad_volume_objects_are_refused_before_anything_changes(m, clean_scene, addon):
     scene = clean_scene
