@@ -97,7 +97,7 @@ class ChunkedJob:
             yield from self._loop()
 
     def _loop(self) -> Iterator[Progress]:
-        workers = self.workers or os.cpu_count() or 1
+        workers = self.workers or cpu_count()
         total = max(float(self.total_cost()), 1e-12)
         pool = cf.ThreadPoolExecutor(max_workers=workers) if workers > 1 else None
         done = 0.0
@@ -133,6 +133,25 @@ class ChunkedJob:
         self.timings["loop_s"] = time.perf_counter() - t0
         self.result = self.finish(rays)
         yield Progress(1.0, "done", rays, rays / max(t_rays, 1e-9) if rays else 0.0)
+
+
+def cpu_count() -> int:
+    """Threads a job with ``workers = 0`` runs on: every core."""
+    return os.cpu_count() or 1
+
+
+def tapered_ranges(count: int, per_chunk: int, workers: int, taper: int = 4) -> list:
+    """``[(start, stop), ...]`` cutting ``count`` items into chunks of ``per_chunk``, except
+    the last ``2 · workers`` chunks' worth, which are cut ``taper`` times finer: the pool's
+    threads then run out of work together instead of one idling through the other's last
+    full chunk (guided scheduling; results never depend on the chunking)."""
+    per_chunk = max(1, int(per_chunk))
+    tail = min(count, 2 * max(1, workers) * per_chunk) if count > 2 * per_chunk else 0
+    head = count - tail
+    out = [(a, min(head, a + per_chunk)) for a in range(0, head, per_chunk)]
+    fine = max(1, per_chunk // taper)
+    out += [(a, min(count, a + fine)) for a in range(head, count, fine)]
+    return out
 
 
 def _ordered_map(pool, fn, items, depth):

@@ -213,3 +213,61 @@ def barycentrics(corners: np.ndarray, origins: np.ndarray, dirs: np.ndarray):
         u[over] /= s
         v[over] /= s
     return u.astype(np.float32, copy=False), v.astype(np.float32, copy=False)
+
+
+# Layout of a face record (:func:`face_records`): what a hit needs to be located in its triangle.
+RECORD_NORMAL, RECORD_V0, RECORD_C1, RECORD_C2 = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
+
+
+def face_records(corners: np.ndarray) -> np.ndarray:
+    """``(F, 12) float32`` per triangle, in the frame of ``corners``: the unnormalised normal
+    ``n = e1 × e2``, the corner ``v0`` and the dual edge vectors ``c1 = (e2 × n)/|n|²``,
+    ``c2 = (n × e1)/|n|²`` (``e1 = v1 − v0``, ``e2 = v2 − v0``), so that a point ``x`` of the
+    plane has barycentrics ``u = (x − v0)·c1``, ``v = (x − v0)·c2``. Computed once, in float32
+    like the tracer; a hit then needs one 48-byte gather and a few dot products
+    (:func:`hit_barycentrics`).
+
+    corners : (F, 3, 3) float, triangles v0, v1, v2 (non-degenerate).
+    """
+    ct = np.ascontiguousarray(np.asarray(corners, dtype=np.float32).transpose(1, 2, 0))  # (corner, xyz, F)
+    v0 = ct[0]
+    e1 = ct[1] - v0
+    e2 = ct[2] - v0
+
+    def cross(a, b):  # rows x, y, z: written out (np.cross on (F, 3) rows costs 3x)
+        return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+    n = cross(e1, e2)
+    nn = n[0] * n[0] + n[1] * n[1] + n[2] * n[2]
+    inv = np.divide(np.float32(1.0), nn, out=np.zeros_like(nn), where=nn > 0)  # degenerate: barycentrics 0
+    out = np.concatenate([n, v0, cross(e2, n) * inv, cross(n, e1) * inv])  # (12, F)
+    return np.ascontiguousarray(out.T)
+
+
+def hit_barycentrics(records: np.ndarray, origins: np.ndarray, dirs: np.ndarray):
+    """Where rays meet the planes of their hit triangles.
+
+    records : (H, 12) float32 face records of the hit triangles (:func:`face_records`);
+    origins, dirs : (H, 3) float32, same frame. Returns ``dn (H,)`` = d·n (negative: the ray
+    met the front side) and barycentrics ``u, v (H,)`` float32, clamped into the triangle so
+    interpolation never extrapolates on float32 round-off. Equal to :func:`barycentrics` on
+    the same hits up to float32 round-off.
+    """
+    dot = "ij,ij->i"
+    n = records[:, RECORD_NORMAL]
+    dn = np.einsum(dot, dirs, n)
+    r = origins - records[:, RECORD_V0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = -np.einsum(dot, r, n) / dn
+    t[~np.isfinite(t)] = 0.0  # a ray parallel to its plane (grazing): take the origin's projection
+    r += t[:, None] * dirs  # x − v0
+    u = np.einsum(dot, r, records[:, RECORD_C1])
+    v = np.einsum(dot, r, records[:, RECORD_C2])
+    np.clip(u, 0.0, 1.0, out=u)
+    np.clip(v, 0.0, 1.0, out=v)
+    s = u + v
+    over = s > 1.0
+    if np.any(over):
+        u[over] /= s[over]
+        v[over] /= s[over]
+    return dn, u, v

@@ -172,21 +172,39 @@ def rotate_z_batch(coeffs: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """Rotate ``(B, n², ...)`` coefficients about +Z by per-item angles ``(B,)``.
 
     For each band and ``m > 0``: ``c'_m = c_m cos mα − c_-m sin mα``,
-    ``c'_-m = c_m sin mα + c_-m cos mα``.
+    ``c'_-m = c_m sin mα + c_-m cos mα``. Written as ``c·cos(|m|α) + c[partner]·(±sin(|m|α))``
+    over all coefficients at once: six numpy calls whatever the order (a loop over (l, m)
+    pairs issued ~70 tiny calls at order 4, which held the GIL between ray batches).
     """
     c = np.asarray(coeffs)
     order = sh.order_of(c[0]) if c.ndim > 1 else sh.order_of(c)
-    out = c.copy()
-    extra = (1,) * (c.ndim - 2)
-    for m in range(1, order):
-        cm = np.cos(m * angle).reshape((-1,) + extra).astype(c.dtype, copy=False)
-        smn = np.sin(m * angle).reshape((-1,) + extra).astype(c.dtype, copy=False)
-        for l in range(m, order):
-            ip, ineg = sh.index(l, m), sh.index(l, -m)
-            a, b = c[:, ip], c[:, ineg]
-            out[:, ip] = a * cm - b * smn
-            out[:, ineg] = a * smn + b * cm
+    cos_col, sin_col, partner = _z_tables(order)
+    ang = np.asarray(angle, dtype=np.float64).reshape(-1, 1) * np.arange(order)  # (B, order): m·α
+    cs = np.cos(ang).astype(c.dtype, copy=False)
+    sn = np.sin(ang).astype(c.dtype, copy=False)
+    cos_i = cs[:, cos_col]  # (B, n²): cos(|m|α) per coefficient
+    sin_i = np.concatenate([-sn, sn], axis=1)[:, sin_col]  # -sin(mα) for m > 0, +sin(|m|α) for m < 0
+    if c.ndim > 2:
+        cos_i = cos_i.reshape(cos_i.shape + (1,) * (c.ndim - 2))
+        sin_i = sin_i.reshape(cos_i.shape)
+    out = c * cos_i
+    out += c[:, partner] * sin_i
     return out
+
+
+@functools.lru_cache(maxsize=None)
+def _z_tables(order: int):
+    """Index tables of :func:`rotate_z_batch` per coefficient ``(l, m)``: the column of
+    ``cos(|m|α)`` in the (B, order) cosine table, the column of its signed sine in the
+    (B, 2·order) table ``[-sin(mα), +sin(mα)]`` (m = 0 reads sin 0 = 0), and the index of
+    the partner coefficient ``(l, -m)``."""
+    cos_col, sin_col, partner = [], [], []
+    for l in range(order):
+        for m in range(-l, l + 1):
+            cos_col.append(abs(m))
+            sin_col.append(m if m >= 0 else order - m)
+            partner.append(sh.index(l, -m))
+    return np.array(cos_col), np.array(sin_col), np.array(partner)
 
 
 @functools.lru_cache(maxsize=None)

@@ -39,7 +39,6 @@ Product contract (registry kind ``sh_transfer``, domain ``vertex``; see :mod:`co
 from __future__ import annotations
 
 import dataclasses
-import os
 import time
 from typing import Iterator, NamedTuple
 
@@ -185,12 +184,7 @@ def bake_mask(scene: PreparedScene, mode: str, extra: bool = False) -> np.ndarra
 class _Chunk(NamedTuple):
     rows: np.ndarray  # point rows (indices into the bake's SamplePoints) of this chunk
     transfer: np.ndarray  # (Pc, n², 3) float32, pass 0
-    # Front hits of pass 0 as a sparse (Pc × P) gather, CSR-like, 3 entries per hit (one per
-    # vertex of the hit triangle), grouped by chunk row:
-    hit_rows: np.ndarray  # (R,) int64 chunk-local rows that have hits, ascending
-    hit_starts: np.ndarray  # (R,) int64 first entry of each of those rows
-    hit_cols: np.ndarray  # (3H,) int32 point row of a hit triangle's vertex
-    hit_w: np.ndarray  # (3H,) float32 its barycentric × the ray's sample weight w_k
+    hits: "_Block | None"  # its front hits (interreflected), the bounces' work item
 
 
 # Bounce work counted in "ray equivalents" per bounce and ray, so the progress bar moves
@@ -246,6 +240,7 @@ class TransferBake(jobs.ChunkedJob):
         self.quad = self.wy.sum(axis=0)
         self.quad_error = self.exact - self.quad
         self.weights32 = self.weights.astype(np.float32)
+        self._wy_w = np.ascontiguousarray(np.c_[self.wy, self.weights32])  # (S, n² + 1)
         self.weight_sum = float(self.weights.sum())
         self.engine = None
         if s.mode != "unshadowed":
@@ -260,8 +255,8 @@ class TransferBake(jobs.ChunkedJob):
         self._has_normal = self.points.normals.any(axis=1)
         if s.mode == "interreflected":  # what hit recording gathers per hit, precomputed once
             self._face_rows32 = self._face_rows.astype(np.int32)
-            self._face_reflects = ~self.scene.face_blocker
-            self._corners = self.engine.local_triangles(np.arange(len(self.scene.faces)))  # (F, 3, 3) f32
+            self._face_records = raytrace.face_records(self.engine.local_triangles(np.arange(len(self.scene.faces))))
+            self._face_records[self.scene.face_blocker, raytrace.RECORD_NORMAL] = 0.0  # blockers reflect nothing
         self._blocks: list[_Block] = []
         self._pass0 = None
         self.timings["prepare_s"] = time.perf_counter() - t0
@@ -298,55 +293,61 @@ class TransferBake(jobs.ChunkedJob):
         hit_cols = np.zeros(0, np.int32)
         hit_w = np.zeros(0, np.float32)
         if self.engine is not None:
-            occ = np.zeros((vc, S), dtype=bool)
             traced, org, dirs = self.ray_batch(rows, R)
             if len(traced) == 0:
-                pass
+                occ = np.zeros((vc, S), dtype=bool)
             elif s.mode == "shadowed":
-                occ[traced] = self.engine.occluded(org, dirs, local=True).reshape(len(traced), S)
+                occ = self.engine.occluded(org, dirs, local=True).reshape(len(traced), S)
             else:
-                hit_row, hit_cols, hit_w = self._record_hits(traced, org, dirs, occ)
-            occ &= valid[:, None]
-            occ32 = occ.astype(np.float32)
+                occ, hit_row, hit_cols, hit_w = self._record_hits(traced, org, dirs)
+            if len(traced) not in (0, vc):  # rows without a normal trace nothing: not occluded
+                full = np.zeros((vc, S), dtype=bool)
+                full[traced] = occ
+                occ = full
+            # One product gives both Σ_k w_k V̄_k Y_i(ω_k) and Σ_k w_k V̄_k (V̄: occluded).
+            m = occ.astype(np.float32) @ self._wy_w
             # MC estimate + f_vis · e: exact when fully visible AND when fully occluded.
-            f_vis = 1.0 - (occ32 @ self.weights32) / self.weight_sum
-            local = self.quad - occ32 @ self.wy + f_vis[:, None] * self.quad_error
+            f_vis = 1.0 - m[:, -1] / self.weight_sum
+            local = self.quad - m[:, :-1] + f_vis[:, None] * self.quad_error
         t = sh_rotate.rotate_zyz_batch(local, alpha, beta, gamma).astype(np.float32)
         t[~valid] = 0.0
         out = t[:, :, None] * self.points.albedo[rows][:, None, :]
-        starts = np.flatnonzero(np.r_[True, hit_row[1:] != hit_row[:-1]]) if len(hit_row) else np.zeros(0, np.int64)
-        return _Chunk(rows, out, hit_row[starts], 3 * starts, hit_cols, hit_w)
+        hits = None
+        if len(hit_row):
+            starts = np.flatnonzero(np.r_[True, hit_row[1:] != hit_row[:-1]])
+            hits = _Block(rows[hit_row[starts]], 3 * starts, hit_cols, hit_w, vc * S)
+        return _Chunk(rows, out, hits)
 
-    def _record_hits(self, traced, org, dirs, occ):
-        """Closest hits of the traced rays; fills ``occ`` and returns the front hits on
+    def _record_hits(self, traced, org, dirs):
+        """Closest hits of the traced rays: ``occ (T, S) bool`` and the front hits on
         non-blocker triangles as ``hit_row (H,)`` chunk rows (ascending), ``cols (3H,)`` the hit
         triangle's point rows and ``w (3H,)`` barycentric × w_k (entries 3h..3h+2 for hit h)."""
         S = self.settings.samples
         prim_all = self.engine.closest_prim(org, dirs, local=True)
         hit = prim_all >= 0
-        occ[traced] = hit.reshape(len(traced), S)
+        occ = hit.reshape(len(traced), S)
         hr = np.flatnonzero(hit)
         # np.take rather than fancy indexing: ~3x faster for row gathers, and it releases the
         # GIL, which matters with two tracing threads.
         prim = np.take(prim_all, hr)
-        d = np.take(dirs, hr, axis=0)
-        fn = np.take(self.scene.face_normals, prim, axis=0)
-        keep = (fn[:, 0] * d[:, 0] + fn[:, 1] * d[:, 1] + fn[:, 2] * d[:, 2] < 0) & np.take(self._face_reflects, prim)
-        hr, prim, d = hr[keep], prim[keep], d[keep]
-        # Barycentrics only for the kept hits (Embree's per-ray output records cost more).
-        bu, bv = raytrace.barycentrics(np.take(self._corners, prim, axis=0), np.take(org, hr, axis=0), d)
+        # One 48-byte face record per hit gives the front test and the barycentrics (Embree's
+        # per-ray output records cost more); blockers' records have n = 0, so they fail the
+        # front test too.
+        dn, bu, bv = raytrace.hit_barycentrics(np.take(self._face_records, prim, axis=0),
+                                               np.take(org, hr, axis=0), np.take(dirs, hr, axis=0))
+        keep = np.flatnonzero(dn < 0)
+        hr, prim, bu, bv = np.take(hr, keep), np.take(prim, keep), np.take(bu, keep), np.take(bv, keep)
         w = np.take(self.weights32, hr % S)
         hit_row = np.take(traced, hr // S)
         cols = np.take(self._face_rows32, prim, axis=0).reshape(-1)
         hit_w = (np.stack([1.0 - bu - bv, bu, bv], axis=1) * w[:, None]).reshape(-1)
-        return hit_row, cols, hit_w
+        return occ, hit_row, cols, hit_w
 
     # -- the job ---------------------------------------------------------------------------
     def _point_chunks(self):
         s = self.settings
-        per_chunk = max(1, s.chunk_rays // s.samples)
-        P = len(self.points)
-        return [np.arange(a, min(P, a + per_chunk)) for a in range(0, P, per_chunk)]
+        workers = self.workers or jobs.cpu_count()
+        return [np.arange(a, b) for a, b in jobs.tapered_ranges(len(self.points), s.chunk_rays // s.samples, workers)]
 
     def total_cost(self) -> float:
         s = self.settings
@@ -360,12 +361,14 @@ class TransferBake(jobs.ChunkedJob):
         traced = self.engine is not None
         P = len(self.points)
         transfer0 = np.zeros((P, self.n2, 3), dtype=np.float32)
-        chunks = []
+        # Each trace chunk's front hits (a _Block, rows ascending): the bounce passes' items as
+        # they are (re-cutting them into a few large blocks bought nothing but a serial copy).
+        blocks = []
 
         def keep(rows, ch):
             transfer0[rows] = ch.transfer
-            if s.mode == "interreflected":
-                chunks.append(ch._replace(transfer=None))  # transfer0 holds it
+            if ch.hits is not None:
+                blocks.append(ch.hits)
 
         yield Pass("trace", self._point_chunks(), self._trace_chunk, keep,
                    cost=(lambda r: len(r) * s.samples) if traced else len,
@@ -374,31 +377,59 @@ class TransferBake(jobs.ChunkedJob):
                    parallel=traced)
         total = transfer0
         if s.mode == "interreflected":
-            total = transfer0.copy()
-            workers = self.workers or os.cpu_count() or 1
-            self._blocks = blocks = _bounce_blocks(chunks, 4 * workers)
-            del chunks[:]
+            self._blocks = blocks
             prev, bounce_albedo, scale = _bounce_plan(transfer0, self.points.albedo)
-            if prev is not None:
-                C = prev.shape[2]
-                # Bounces run on the transposed layout (n²·C, P): gathers and segmented sums
-                # then run along contiguous rows (3x faster than on (P, n²·C) for RGB).
-                prev_t = np.ascontiguousarray(prev.reshape(P, -1).T)
-                albedo_t = np.ascontiguousarray(bounce_albedo.T)  # (C, P)
-            for b in range(s.bounces if prev is not None else 0):
-                cur_t = np.zeros_like(prev_t)
+            if prev is not None and blocks:
+                total = transfer0.copy()
+                yield from self._bounce_passes(blocks, prev, bounce_albedo, scale, total)
+        self._pass0 = total
 
-                def gather(bl, prev_t=prev_t):
-                    return _bounce_block(bl, prev_t)
+    def _bounce_passes(self, blocks, prev, bounce_albedo, scale, total):
+        """The bounce passes, accumulated into ``total`` (P, n², 3).
 
-                def store(bl, out, cur_t=cur_t):
-                    cur_t[:, bl.rows] = out
+        Only the R points that have front hits ("hit rows", ascending over the blocks) receive
+        bounced light, so bounces run in that compact space: the first bounce gathers from the
+        pass-0 transfer of all P points, later ones from the previous bounce's (n²·C, R + 1)
+        array whose last column is zero (points without hits reflect no bounce light). Each
+        block's rows are one contiguous column range there, so storing a block is a slice copy,
+        and the bounces are added to ``total`` once at the end (before, every block and bounce
+        scattered its columns into (n²·C, P) on the driving thread)."""
+        s = self.settings
+        P, C = prev.shape[0], prev.shape[2]
+        n2 = self.n2
+        hit_rows = np.concatenate([bl.rows for bl in blocks])
+        R = len(hit_rows)
+        first = np.cumsum([0] + [len(bl.rows) for bl in blocks])
+        compact = np.full(P, R, dtype=np.int32)  # point row -> hit-row column; R: the zero column
+        compact[hit_rows] = np.arange(R, dtype=np.int32)
+        # The transposed layout (n²·C, ·): gathers and segmented sums run along contiguous rows
+        # (3x faster than on (P, n²·C) for RGB).
+        src = np.ascontiguousarray(prev.reshape(P, -1).T)
+        albedo_c = np.ascontiguousarray(bounce_albedo[hit_rows].T)  # (C, R)
+        acc = np.zeros((n2, 3, R), dtype=np.float32)  # Σ_b bounce b, channel-expanded
+        cols_c = [None] * len(blocks)  # each block's columns in hit-row space (bounces >= 2)
+        for b in range(s.bounces):
+            cur = np.empty((n2 * C, R + 1), dtype=np.float32)
+            cur[:, R] = 0.0
 
-                yield Pass(f"bounce {b + 1}/{s.bounces}", blocks, gather, store,
-                           cost=lambda bl: BOUNCE_COST * bl.rays)
-                cur_t.reshape(self.n2, C, P)[...] *= albedo_t[None, :, :]
-                total += cur_t.reshape(self.n2, C, P).transpose(2, 0, 1) * scale(b)
-                prev_t = cur_t
+            def gather(i, src=src, b=b):
+                bl = blocks[i]
+                if b == 0:  # also the block's columns in hit-row space, for the next bounces
+                    return _bounce_block(bl, src), (np.take(compact, bl.cols) if s.bounces > 1 else None)
+                return _bounce_block(bl, src, cols_c[i]), None
+
+            def store(i, out, cur=cur, b=b):
+                cur[:, first[i]:first[i + 1]] = out[0]
+                if b == 0:
+                    cols_c[i] = out[1]
+
+            yield Pass(f"bounce {b + 1}/{s.bounces}", range(len(blocks)), gather, store,
+                       cost=lambda i: BOUNCE_COST * blocks[i].rays)
+            body = cur[:, :R].reshape(n2, C, R)
+            body *= albedo_c[None, :, :]
+            acc += body * scale(b)[None, :, None]
+            src = cur
+        total[hit_rows] += acc.transpose(2, 0, 1)
         self._pass0 = total
 
     def finish(self, rays: int) -> BakeResult:
@@ -496,55 +527,27 @@ def _bounce_plan(transfer0: np.ndarray, albedo: np.ndarray):
 
 
 class _Block(NamedTuple):
-    """Pass-0 front hits of a run of points as a sparse gather (CSR-like, 3 entries per hit)."""
+    """Pass-0 front hits of a run of points (one trace chunk) as a sparse gather (CSR-like,
+    3 entries per hit: one per vertex of the hit triangle)."""
 
     rows: np.ndarray  # (R,) int64 point rows that have hits, ascending
     starts: np.ndarray  # (R,) int64 first entry of each row in cols / w
     cols: np.ndarray  # (E,) int32 point row of a hit triangle's vertex
     w: np.ndarray  # (E,) float32 its barycentric × the ray's sample weight w_k
-    rays: int  # rays traced by these points (for progress)
+    rays: int  # rays traced by the chunk's points (for progress)
 
 
-def _bounce_blocks(chunks, count: int) -> list:
-    """Re-cut the trace chunks' hit records into about ``count`` blocks of equal entries:
-    bounces then run as few large gathers (per-call overhead and GIL-held bookkeeping were a
-    third of a bounce with 512-point chunks) that the pool can share."""
-    if not chunks:
-        return []
-    rows = np.concatenate([ch.rows[0] + ch.hit_rows for ch in chunks])
-    sizes = [len(ch.hit_cols) for ch in chunks]
-    base = np.cumsum([0] + sizes[:-1])
-    starts = np.concatenate([b + ch.hit_starts for b, ch in zip(base, chunks)])
-    cols = np.concatenate([ch.hit_cols for ch in chunks])
-    w = np.concatenate([ch.hit_w for ch in chunks])
-    rays_per_row = sum(len(ch.rows) for ch in chunks)
-    E = len(cols)
-    if len(rows) == 0:
-        return []
-    # cut at row boundaries nearest to equal shares of entries
-    cuts = np.unique(np.searchsorted(starts, np.linspace(0, E, count + 1)[1:-1]))
-    bounds = [0, *cuts.tolist(), len(rows)]
-    out = []
-    for a, b in zip(bounds[:-1], bounds[1:]):
-        if b <= a:
-            continue
-        e0 = starts[a]
-        e1 = starts[b] if b < len(rows) else E
-        out.append(_Block(rows[a:b], starts[a:b] - e0, cols[e0:e1], w[e0:e1],
-                          int(round(rays_per_row * (e1 - e0) / max(E, 1)))))
-    return out
-
-
-def _bounce_block(bl: _Block, prev_t: np.ndarray) -> np.ndarray:
+def _bounce_block(bl: _Block, prev_t: np.ndarray, cols: np.ndarray | None = None) -> np.ndarray:
     """One bounce gather for one block: ``Σ_k w_k Σ_j bary_kj prev[vert_kj]`` per row, before
     the receiving point's albedo.
 
-    prev_t : (n²·C, P) the previous bounce, channel-minor columns (``reshape(P, -1).T``).
+    prev_t : (n²·C, N) the previous bounce, channel-minor columns (``reshape(P, -1).T``).
+    cols : (E,) the entries' columns of ``prev_t`` (default ``bl.cols``, point rows).
     Returns (n²·C, R) float32 for ``bl.rows``. One gather, one in-place scale, one segmented
     sum, each along contiguous rows (on the (P, n²·C) layout the segmented sum alone was 10x
     slower for RGB); np.take releases the GIL, so blocks share the pool.
     """
-    g = np.take(prev_t, bl.cols, axis=1)
+    g = np.take(prev_t, bl.cols if cols is None else cols, axis=1)
     g *= bl.w[None, :]
     return np.add.reduceat(g, bl.starts, axis=1)
 
