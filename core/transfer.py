@@ -547,7 +547,9 @@ def _bounce_block(bl: _Block, prev_t: np.ndarray, cols: np.ndarray | None = None
     sum, each along contiguous rows (on the (P, n²·C) layout the segmented sum alone was 10x
     slower for RGB); np.take releases the GIL, so blocks share the pool.
     """
-    g = np.take(prev_t, bl.cols if cols is None else cols, axis=1)
+    # intp indices: np.take along axis 1 with int32 ones is up to 2x slower (a slower numpy
+    # path); converted per block so the stored records stay int32 (half the memory).
+    g = np.take(prev_t, (bl.cols if cols is None else cols).astype(np.intp), axis=1)
     g *= bl.w[None, :]
     return np.add.reduceat(g, bl.starts, axis=1)
 

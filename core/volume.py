@@ -561,14 +561,17 @@ class VolumeBake(jobs.ChunkedJob):
         S = self.settings.samples
         src = self._Gt if self.factored else self._Tt
         H = len(hk)
-        pad = np.full(1, src.shape[1] - 1, dtype=np.int32)  # a zero column: the miss slot
+        # Index arrays of the column gathers are intp: np.take along axis 1 with int32
+        # indices ran 1.2-2.3x slower here (numpy converts them on a slower path).
+        pad = np.full(1, src.shape[1] - 1, dtype=np.intp)  # a zero column: the miss slot
         bu, bv = hits.u[hk], hits.v[hk]
-        Tr = np.take(src, np.concatenate([np.take(self._faces_t[0], pk), pad]), axis=1)
+        corner = [np.take(self._faces_t[j], pk).astype(np.intp) for j in range(3)]
+        Tr = np.take(src, np.concatenate([corner[0], pad]), axis=1)
         Tr[:, :H] *= 1.0 - bu - bv
-        g = np.take(src, np.take(self._faces_t[1], pk), axis=1)
+        g = np.take(src, corner[1], axis=1)
         g *= bu
         Tr[:, :H] += g
-        g = np.take(src, np.take(self._faces_t[2], pk), axis=1)
+        g = np.take(src, corner[2], axis=1)
         g *= bv
         Tr[:, :H] += g
         ns = self._hit_rows
@@ -579,17 +582,17 @@ class VolumeBake(jobs.ChunkedJob):
                 sel = np.flatnonzero(cls == m)
                 if len(sel) == 0:
                     continue
-                slot_m = np.full(Pc * S, H, dtype=np.int32)
-                slot_m[hk[sel]] = sel.astype(np.int32)
+                slot_m = np.full(Pc * S, H, dtype=np.intp)
+                slot_m[hk[sel]] = sel
                 dense = np.take(Tr, slot_m, axis=1)
                 Hm = (dense.reshape(ns * Pc, S) @ self._yo_w).reshape(ns, 1, Pc, self.no2)
                 out += Hm * colour[None, :, None, None]
             return out.transpose(2, 3, 0, 1)
-        slot = np.full(Pc * S, H, dtype=np.int32)
-        slot[hk] = np.arange(H, dtype=np.int32)
+        slot = np.full(Pc * S, H, dtype=np.intp)
+        slot[hk] = np.arange(H)
         dense = np.take(Tr, slot, axis=1)  # (rows, Pc·S), misses read the zero column
         if self.factored:  # colour of each slot's triangle (zero for misses), then G ⊗ colour
-            face = np.full(Pc * S, self._St.shape[1] - 1, dtype=np.int32)
+            face = np.full(Pc * S, self._St.shape[1] - 1, dtype=np.intp)
             face[hk] = pk
             dense = dense[:, None, :] * np.take(self._St, face, axis=1)[None]  # (ns, 3, Pc·S)
         Hm = (dense.reshape(ns * 3 * Pc, S) @ self._yo_w).reshape(ns, 3, Pc, self.no2)
