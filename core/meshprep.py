@@ -51,10 +51,11 @@ def triangulate_polygons(loop_start, loop_total, corner_verts) -> np.ndarray:
 
 def face_normals(p: np.ndarray, f: np.ndarray) -> np.ndarray:
     """Unnormalised face normals ``(F, 3)`` (length = 2 × area), CCW winding = front."""
-    p0 = p[f[:, 0]]
-    a = p[f[:, 1]] - p0
-    b = p[f[:, 2]] - p0
-    # Written out: np.cross's axis handling costs ~3x on millions of faces.
+    # np.take, not p[f[:, k]]: row gathers ~2x faster. Written out: np.cross's axis handling
+    # costs ~3x on millions of faces.
+    p0 = np.take(p, f[:, 0], axis=0)
+    a = np.take(p, f[:, 1], axis=0) - p0
+    b = np.take(p, f[:, 2], axis=0) - p0
     out = np.empty_like(a)
     out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
     out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
@@ -88,13 +89,17 @@ def normalize_or_zero(v: np.ndarray) -> np.ndarray:
 
 
 def mean_edge_length(p: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Mean length of the edges around each vertex ``(V,)``; 0 for loose vertices."""
+    """Mean length of the edges around each vertex ``(V,)``; 0 for loose vertices.
+
+    Every face edge counts at both its ends (an interior edge twice, once per face); each
+    vertex is an end of two edges per face corner, so the count is twice its corner count."""
     a = f.reshape(-1)
-    b = f[:, [1, 2, 0]].reshape(-1)
-    ln = row_norms(p[a] - p[b])
-    idx = np.concatenate([a, b])
-    acc = np.bincount(idx, np.concatenate([ln, ln]), minlength=len(p))
-    cnt = np.bincount(idx, minlength=len(p)).astype(np.float64)
+    b = np.roll(f, -1, axis=1).reshape(-1)  # edge corner i -> i+1
+    d = np.take(p, a, axis=0)  # np.take: row gathers ~2x faster than p[a]
+    d -= np.take(p, b, axis=0)
+    ln = row_norms(d)
+    acc = np.bincount(a, ln, minlength=len(p)) + np.bincount(b, ln, minlength=len(p))
+    cnt = 2.0 * np.bincount(a, minlength=len(p))
     return np.divide(acc, cnt, out=np.zeros_like(acc), where=cnt > 0)
 
 
@@ -119,7 +124,7 @@ def signed_volume(p: np.ndarray, f: np.ndarray, fn: np.ndarray | None = None) ->
     """
     if fn is None:
         fn = face_normals(p, f)
-    return float(np.einsum("ij,ij->", p[f[:, 0]], fn) / 6.0)
+    return float(np.einsum("ij,ij->", np.take(p, f[:, 0], axis=0), fn) / 6.0)
 
 
 def is_inside_out(positions: np.ndarray, faces: np.ndarray, fn: np.ndarray | None = None) -> bool:

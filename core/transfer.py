@@ -251,10 +251,10 @@ class TransferBake(jobs.ChunkedJob):
             self._eps_local = (pts.eps * self.engine.scale).astype(np.float32)
             self._normals32 = pts.normals.astype(np.float32)
             self._local_dirs32 = self.local_dirs.astype(np.float32)
-        self._face_rows = self.point_index[self.scene.faces]  # (F, 3) point rows (-1: no transfer)
         self._has_normal = self.points.normals.any(axis=1)
         if s.mode == "interreflected":  # what hit recording gathers per hit, precomputed once
-            self._face_rows32 = self._face_rows.astype(np.int32)
+            # (F, 3) point rows of the triangles' vertices (every reflecting vertex has one)
+            self._face_rows32 = np.take(self.point_index, self.scene.faces).astype(np.int32)
             self._face_records = raytrace.face_records(self.engine.local_triangles(np.arange(len(self.scene.faces))))
             self._face_records[self.scene.face_blocker, raytrace.RECORD_NORMAL] = 0.0  # blockers reflect nothing
         self._blocks: list[_Block] = []
