@@ -32,8 +32,9 @@ def _is_volume(self, obj):
 
 
 def _viz_changed(self, context):
-    from .preview import probe_viz
+    from .preview import probe_lit, probe_viz
 
+    probe_lit.forget_users()  # Show Probes changes which volumes the handler looks at
     obj = self.id_data
     try:
         probe_viz.update(obj)

@@ -89,8 +89,11 @@ class PRT_OT_remove_probe_lit(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        if context.scene is None or not any(getattr(o.prt_probe, "mode", "NONE") != "NONE"
-                                            for o in context.scene.objects):
+        # Scene-level fact from the probe-lit index (no scan of the scene's objects on each
+        # redraw), or the active object's own mode (chosen but not set up yet).
+        obj = getattr(context, "object", None)
+        chosen = obj is not None and getattr(getattr(obj, "prt_probe", None), "mode", "NONE") != "NONE"
+        if context.scene is None or not (chosen or probe_lit.has_targets(context.scene)):
             cls.poll_message_set("No object is probe-lit")
             return False
         return True

@@ -41,7 +41,12 @@ _busy = False
 _volumes: dict = {}        # volume object session_uid -> _VolumeState
 _object_sigs: dict = {}    # (scene key, object session_uid) -> signature last written
 _light_sigs: dict = {}     # scene key -> lighting signature last derived here
-stats = {"calls": 0, "object_updates": 0, "relights": 0, "atlas_fills": 0}
+stats = {"calls": 0, "object_updates": 0, "relights": 0, "atlas_fills": 0, "scans": 0}
+# Per scene: its probe-lit objects and the volumes whose probes are drawn, found by one scan
+# of the scene's objects and kept until something could change them (objects added, removed
+# or linked: a collection update; set-up and removal; the Show Probes toggle; load, undo and
+# redo), so an unrelated edit costs no per-object work (it was ~1.2 µs per object per update).
+_users: dict = {}   # scene key -> (targets, displays): lists of objects
 
 
 def _writer():
@@ -50,9 +55,15 @@ def _writer():
     return products.get("volume_sh").writer
 
 
+def forget_users():
+    """Drop the per-scene lists of probe-lit objects and displayed volumes (rescanned when next asked)."""
+    _users.clear()
+
+
 def reset():
     _object_sigs.clear()
     _light_sigs.clear()
+    _users.clear()
     for st in _volumes.values():
         st.atlas_sig = None
 
@@ -251,6 +262,7 @@ def setup(obj, scene, vol_obj, mode: str = "OBJECT", log=None) -> str:
 
     materials.assign(obj, make)
     pv.mode, pv.volume, pv.active = mode, vol_obj, True
+    forget_users()
     kind = "per object (origin + gradient)" if mode == "OBJECT" else "per pixel (probe atlas)"
     pv.note = f"lit by {vol_obj.name} {kind}; albedo: {', '.join(sorted(set(notes)))}"
     _object_sigs.pop((_scene_key(scene), obj.session_uid), None)
@@ -266,6 +278,7 @@ def remove(obj, keep_mode: bool = False) -> bool:
     if any(str(m.get(materials.KEY, "")).startswith(METHOD_PREFIX) for m in materials.preview_materials(obj)):
         had = materials.restore(obj)
     pv = getattr(obj, "prt_probe", None)
+    forget_users()
     if pv is not None:
         pv.active = False
         if not keep_mode:
@@ -307,6 +320,33 @@ def _targets(scene):
             if o.type == "MESH" and getattr(getattr(o, "prt_probe", None), "active", False)]
 
 
+def has_targets(scene) -> bool:
+    """Some object of ``scene`` has a probe-lit preview (the index: no scan on a redraw)."""
+    return scene is not None and bool(_probe_users(scene)[0])
+
+
+def _probe_users(scene, depsgraph=None):
+    """``(targets, displays)`` of ``scene`` from the index (:data:`_users`); a collection
+    update in ``depsgraph`` (objects added, removed, linked, duplicated) rescans."""
+    import bpy
+
+    key = _scene_key(scene)
+    if depsgraph is not None and key in _users:
+        if any(isinstance(u.id, bpy.types.Collection) for u in depsgraph.updates):
+            del _users[key]
+    entry = _users.get(key)
+    if entry is not None:
+        try:  # a removed object that slipped past (ReferenceError): scan again
+            if all(o.name is not None for o in entry[0]) and all(o.name is not None for o in entry[1]):
+                return entry
+        except ReferenceError:
+            pass
+    stats["scans"] += 1
+    entry = (_targets(scene), probe_viz.displayed_volumes(scene))
+    _users[key] = entry
+    return entry
+
+
 def sync(scene, depsgraph=None, force: bool = False) -> dict:
     """Bring ``scene``'s probe-lit previews (and probe displays) up to date."""
     global _busy
@@ -323,8 +363,7 @@ def sync(scene, depsgraph=None, force: bool = False) -> dict:
 
 def _sync(scene, depsgraph, force, result):
     stats["calls"] += 1
-    targets = _targets(scene)
-    displays = probe_viz.displayed_volumes(scene)
+    targets, displays = _probe_users(scene, depsgraph)
     if not targets and not displays:
         return
     L = _scene_lighting(scene, depsgraph)

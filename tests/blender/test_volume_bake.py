@@ -240,6 +240,43 @@ def test_probe_display_toggle_draws_spheres_marks_invalid_and_never_renders(m, c
     assert viz.display_object(vol) is None
 
 
+def test_probe_lit_handler_keeps_an_index_of_its_objects(m, clean_scene, addon):
+    """The probe-lit handler looks at its own objects only: an unrelated edit scans nothing,
+    the lit object still follows its moves, and duplicates, set-up, removal and the Show
+    Probes toggle are all seen (the objects are found again after each of them)."""
+    scene = clean_scene
+    ground, wall, vol, spheres = _small(addon, scene)
+    r = m.volume_runner.VolumeRunner(bpy.context, vol)
+    assert r.run_blocking()
+    r.finish()
+    lit = spheres["Open"]
+    m.probe_lit.setup(lit, scene, vol, "OBJECT")
+    vl = bpy.context.view_layer
+    vl.update()
+    st = m.probe_lit.stats
+    assert m.probe_lit._probe_users(scene)[0] == [lit]
+    scans, updates = st["scans"], st["object_updates"]
+    for _ in range(3):                                   # unrelated edits: no scan, no write
+        ground.location.x += 0.01
+        vl.update()
+    assert st["scans"] == scans and st["object_updates"] == updates
+    lit.location.x += 0.3                                # the lit object follows its moves
+    vl.update()
+    assert st["object_updates"] > updates and st["scans"] == scans
+    dup = lit.copy()                                     # Shift+D: a collection update
+    scene.collection.objects.link(dup)
+    vl.update()
+    assert st["scans"] > scans and set(m.probe_lit._probe_users(scene)[0]) == {lit, dup}
+    vol.prt_volume.show_probes = True                    # the toggle is seen at once
+    assert m.probe_lit._probe_users(scene)[1] == [vol]
+    assert bpy.ops.prt.remove_probe_lit.poll()
+    m.probe_lit.remove(lit)
+    m.probe_lit.remove(dup)
+    assert m.probe_lit._probe_users(scene)[0] == []
+    bpy.context.view_layer.objects.active = ground
+    assert not bpy.ops.prt.remove_probe_lit.poll()      # nothing probe-lit: the button is off
+
+
 def test_volume_panels_draw(m, clean_scene, addon):
     import test_bake_panels as TP
 
