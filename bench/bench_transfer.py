@@ -4,8 +4,8 @@
 
 Reports, on one mesh and one set of rays:
 1. raw ray-engine throughput (the exact rays of the bake, OCCLUDED), 1 and 2 threads;
-2. end-to-end shadowed bake throughput V×S / wall time (transfer included), 1 and 2 workers,
-   and its ratio to (1) with the same thread count (goal >= 0.85);
+2. end-to-end shadowed bake throughput (the rays it traces / wall time, set-up and transfer
+   included), 1 and 2 workers, and its ratio to (1) with the same thread count (goal >= 0.85);
 3. scaling 2 workers / 1 worker (goal >= 1.7);
 4. the cost of 3 bounces relative to the shadowed bake (goal <= +30 %), and a 3-bounce bake
    with per-vertex RGB albedo against one with per-vertex grey albedo (goal <= 1.5x);
@@ -13,6 +13,10 @@ Reports, on one mesh and one set of rays:
    subset) and the speed-up over it;
 6. with --big: 1 M vertices × 256 samples at order 4 (goal < 60 s, < 4 GiB peak RSS),
    run in a child process so its peak memory is its own.
+
+(1)-(4) come from ``ROUNDS`` interleaved rounds (engine 1 thread, bake 1 worker, engine 2
+threads, bake 2 workers, 3-bounce bake 2 workers), each ratio formed within its round; the
+report gives the medians and their spread.
 """
 from __future__ import annotations
 
@@ -99,11 +103,12 @@ def process_throughput(mesh, S, order, procs):
 
 
 REPEATS = 3  # best of N: single ~1 s runs on a shared 2-core box swing by +-20 %
+ROUNDS = 5  # interleaved rounds of engine + bakes; the goals use their medians
 
 
-def timed_bake(meshes, **kw):
+def timed_bake(meshes, repeats=REPEATS, **kw):
     best, res = float("inf"), None
-    for _ in range(REPEATS):
+    for _ in range(repeats):
         t = time.perf_counter()
         res = transfer.bake(meshes, BakeSettings(**kw))
         best = min(best, time.perf_counter() - t)
@@ -163,20 +168,37 @@ def main():
     ms = [MeshInput("mesh", v, f)]
     S, order = a.samples, a.order
     V = len(v)
-    rays = V * S
     report = {"mesh": pathlib.Path(a.mesh).name, "vertices": V, "samples": S, "order": order,
               "cpus": os.cpu_count()}
 
     job = TransferBake(ms, BakeSettings(order=order, samples=S))
     org, dirs = bake_rays(job)
     eng = job.engine
-    raw1 = max(raw_throughput(eng, org, dirs, 1) for _ in range(REPEATS))
-    raw2 = max(raw_throughput(eng, org, dirs, 2) for _ in range(REPEATS))
+    traced = len(org)  # the rays the bake traces (vertices without a normal trace none)
+    # Interleaved rounds: every round measures the engine and the bakes back to back and forms
+    # its ratios from them, so a drift of the box's speed (a shared 2-core VM swings by +-25 %
+    # over minutes) moves both sides of each ratio together; the report gives the medians.
+    rounds = []
+    for _ in range(ROUNDS):
+        r = {"raw1": raw_throughput(eng, org, dirs, 1)}
+        r["t1"], _ = timed_bake(ms, repeats=1, order=order, samples=S, workers=1)
+        r["raw2"] = raw_throughput(eng, org, dirs, 2)
+        r["t2"], res = timed_bake(ms, repeats=1, order=order, samples=S, workers=2)
+        r["setup"] = res.metadata["timings"]["prepare_s"]
+        r["t3"], r3 = timed_bake(ms, repeats=1, order=order, samples=S, workers=2, mode="interreflected", bounces=3)
+        r["bounce3"] = r3.metadata["timings"].get("bounce_s", 0.0)
+        rounds.append(r)
+    assert res.metadata["rays"] == traced, (res.metadata["rays"], traced)
     del org, dirs
+
+    def med(fn):
+        return float(np.median([fn(r) for r in rounds]))
+
+    def spread(fn):
+        x = [fn(r) for r in rounds]
+        return [float(min(x)), float(max(x))]
+
     proc2 = process_throughput(a.mesh, S, order, 2)
-    t1, _ = timed_bake(ms, order=order, samples=S, workers=1)
-    t2, res = timed_bake(ms, order=order, samples=S, workers=2)
-    t3, r3 = timed_bake(ms, order=order, samples=S, workers=2, mode="interreflected", bounces=3)
     rgb = np.random.default_rng(7).uniform(0.2, 0.9, size=(V, 3))  # per-vertex RGB albedo: 3 bounced channels
     grey = np.full((V, 3), 0.6)  # per-vertex grey (one bounced channel)
     t3g, _ = timed_bake([MeshInput("mesh", v, f, albedo=grey)], order=order, samples=S, workers=2,
@@ -187,27 +209,33 @@ def main():
     normals = meshprep.vertex_normals(v, f)
     has_normal = np.flatnonzero(np.linalg.norm(normals, axis=1) > 0)  # skip the scan's loose vertices
     naive = naive_loop(v, f, normals, S, order, has_normal[:naive_count])
-    e2e1, e2e2 = rays / t1, rays / t2
+    ratio1 = lambda r: traced / r["t1"] / r["raw1"]  # noqa: E731
+    ratio2 = lambda r: traced / r["t2"] / r["raw2"]  # noqa: E731
     report.update({
-        "raw_engine_rays_per_s": {"1": raw1, "2": raw2},
-        "bake_rays_per_s": {"1": e2e1, "2": e2e2},
-        "bake_over_engine": {"1": e2e1 / raw1, "2": e2e2 / raw2},
-        "bake_over_engine_excluding_setup": {"2": rays / (t2 - res.metadata["timings"]["prepare_s"]) / raw2},
-        "setup_s": res.metadata["timings"]["prepare_s"],
-        "two_over_one_core": e2e2 / e2e1,
-        "engine_two_over_one": raw2 / raw1,
+        "rounds": ROUNDS,
+        "traced_rays": traced,
+        "raw_engine_rays_per_s": {"1": med(lambda r: r["raw1"]), "2": med(lambda r: r["raw2"])},
+        "bake_rays_per_s": {"1": med(lambda r: traced / r["t1"]), "2": med(lambda r: traced / r["t2"])},
+        "bake_over_engine": {"1": med(ratio1), "2": med(ratio2)},
+        "bake_over_engine_spread": {"1": spread(ratio1), "2": spread(ratio2)},
+        "bake_over_engine_excluding_setup": {"2": med(lambda r: traced / (r["t2"] - r["setup"]) / r["raw2"])},
+        "setup_s": med(lambda r: r["setup"]),
+        "two_over_one_core": med(lambda r: r["t1"] / r["t2"]),
+        "two_over_one_core_spread": spread(lambda r: r["t1"] / r["t2"]),
+        "engine_two_over_one": med(lambda r: r["raw2"] / r["raw1"]),
         "engine_two_processes_rays_per_s": proc2,
-        "threads_over_processes": raw2 / proc2,
-        "shadowed_s": t2,
-        "interreflected_3_bounces_s": t3,
-        "bounces3_extra": t3 / t2 - 1.0,
-        "bounce_s_3": r3.metadata["timings"].get("bounce_s", 0.0),
+        "threads_over_processes": med(lambda r: r["raw2"]) / proc2,
+        "shadowed_s": med(lambda r: r["t2"]),
+        "interreflected_3_bounces_s": med(lambda r: r["t3"]),
+        "bounces3_extra": med(lambda r: r["t3"] / r["t2"] - 1.0),
+        "bounces3_extra_spread": spread(lambda r: r["t3"] / r["t2"] - 1.0),
+        "bounce_s_3": med(lambda r: r["bounce3"]),
         "interreflected_3_grey_per_vertex_s": t3g,
         "interreflected_3_rgb_per_vertex_s": t3c,
         "rgb_over_grey_bake": t3c / t3g,
         "rgb_bounce_s_3": r3c.metadata["timings"].get("bounce_s", 0.0),
         "naive_loop_rays_per_s": naive,
-        "speedup_over_naive_loop": e2e2 / naive,
+        "speedup_over_naive_loop": med(lambda r: traced / r["t2"]) / naive,
         "peak_rss_gib_so_far": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2,
     })
     goals = [
