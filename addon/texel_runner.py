@@ -129,9 +129,11 @@ class TexelRunner(runner.BakeRunner):
         self.storage = str(storage).lower()
         if self.storage not in ("packed", "file"):
             raise ValueError(f"texel storage must be 'packed' or 'file', got {storage!r}")
-        if self.storage == "file" and not bpy.data.filepath:
-            raise ValueError("Save the .blend file first: the texel images are written next to it "
-                             "(or choose Storage ▸ Packed)")
+        if self.storage == "file":
+            for name in self.receivers:  # before the bake: an unwritable folder never costs one
+                problem = self.product.writer.file_problem(name)
+                if problem:
+                    raise ValueError(problem)
         self.uv_names = {}
         for name in self.receivers:
             self.uv_names[name] = uv_map_of(bpy.data.objects[name], uv_map).name

@@ -80,9 +80,10 @@ class VolumeRunner(StepsRunner):
         self.storage = (storage or obj.prt_volume.storage).lower()
         if self.storage not in ("packed", "file"):
             raise ValueError(f"volume storage must be 'packed' or 'file', got {storage!r}")
-        if self.storage == "file" and not bpy.data.filepath:
-            raise ValueError("Save the .blend file first: the probe atlas is written next to it "
-                             "(or choose Storage ▸ Packed)")
+        if self.storage == "file":  # before the bake: an unwritable folder never costs one
+            problem = self.product.writer.file_problem(obj.name)
+            if problem:
+                raise ValueError(problem)
         self.surface_transfer = surface_transfer
         skip = {o.name for o in probe_lit_objects(self.view_layer)} | set(exclude)
         vis = extract.render_visible_set(self.view_layer)

@@ -177,3 +177,19 @@ def writable_dir_problem(path, is_dir: bool = False) -> str | None:
         # read-only target is the user saying "do not overwrite this".
         return f"file is not writable: {path}"
     return None
+
+
+def folder_problem(folder) -> str | None:
+    """Why new files could not be written into ``folder``, created with its parents when it is
+    missing (the nearest existing ancestor must be a writable folder), or ``None``. For up-front
+    checks before long work whose results are written there."""
+    folder = os.path.abspath(os.fspath(folder))
+    probe = folder
+    while not os.path.exists(probe):
+        parent = os.path.dirname(probe)
+        if parent == probe:
+            break
+        probe = parent
+    if not os.path.isdir(probe):
+        return f"not a folder: {probe} (needed for {folder})"
+    return writable_dir_problem(probe, is_dir=True)

@@ -238,6 +238,21 @@ class TexelWriter:
         self._memo.clear()
 
     # ---- writing and clearing
+    @staticmethod
+    def file_problem(obj_name: str) -> str | None:
+        """Why file storage for ``obj_name`` could not write its images next to the .blend (or
+        ``None``): asked before a bake, so an unwritable folder never costs the bake."""
+        import bpy
+
+        from ...core import fileio
+
+        if not bpy.data.filepath:
+            return ("Save the .blend file first: the texel images are written next to it "
+                    "(or choose Storage ▸ Packed)")
+        folder = bpy.path.abspath(f"//{FOLDER}/{safe_name(obj_name)}")
+        problem = fileio.folder_problem(folder)
+        return f"cannot write the texel images into {folder}: {problem}" if problem else None
+
     def write(self, obj, inp, arrays, entry: dict, storage: str = "packed", packing: str = "rgb") -> str:
         """Store one target's arrays (object space) on ``obj`` with metadata ``entry``. Every
         file is written (and every image loaded) before the previous bake is replaced."""

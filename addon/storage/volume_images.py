@@ -292,6 +292,24 @@ class VolumeWriter:
         self._memo.clear()
 
     # ---- writing and clearing
+    @staticmethod
+    def file_problem(obj_name: str) -> str | None:
+        """Why file storage for volume ``obj_name`` could not write its atlas next to the .blend
+        (or ``None``): asked before the bake, so an unwritable folder never costs the bake."""
+        import bpy
+
+        from ...core import fileio
+
+        if not bpy.data.filepath:
+            return ("Save the .blend file first: the probe atlas is written next to it "
+                    "(or choose Storage ▸ Packed)")
+        path = bpy.path.abspath(f"//{FOLDER}/{safe_name(obj_name)}.exr")
+        folder = os.path.dirname(path)
+        problem = fileio.folder_problem(folder)
+        if problem is None and os.path.isdir(folder):
+            problem = fileio.writable_dir_problem(path)
+        return f"cannot write the probe atlas {path}: {problem}" if problem else None
+
     def write(self, obj, inp, arrays, entry: dict, storage: str = "packed") -> str:
         """Store a volume result's arrays on volume object ``obj`` with metadata ``entry``.
 

@@ -110,3 +110,11 @@ def test_writable_dir_problem(tmp_path, unwritable_dir):
     assert "is a folder" in fileio.writable_dir_problem(tmp_path)
     assert "not writable" in fileio.writable_dir_problem(os.path.join(unwritable_dir, "a.blend"))
     assert _leftovers(tmp_path) == []
+
+
+def test_folder_problem_for_a_folder_still_to_be_created(tmp_path, unwritable_dir):
+    assert fileio.folder_problem(tmp_path / "a" / "b") is None           # created with its parents later
+    assert not (tmp_path / "a").exists()                                  # the check creates nothing
+    (tmp_path / "blocked").write_text("a file")
+    assert "not a folder" in fileio.folder_problem(tmp_path / "blocked" / "x")
+    assert "not writable" in fileio.folder_problem(os.path.join(unwritable_dir, "new"))
