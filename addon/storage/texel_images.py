@@ -293,11 +293,20 @@ class TexelWriter:
             if tmpdir is not None:
                 shutil.rmtree(tmpdir, ignore_errors=True)
         # Blender data changes from here on: replace this object's previous bake only.
-        self.clear(obj)
+        st = self.storage(obj)
+        previous = {p: i.name for p, i in self.images(obj).items()} if st is not None and st.owned else {}
+        self.clear(obj)  # removes the previous images nothing reads any more
         for part, img in new.items():
-            old = bpy.data.images.get(image_name(obj.name, part))
-            if old is not None and old != img and old.users == 0:
+            old = bpy.data.images.get(previous[part]) if part in previous else None
+            if old is not None and old != img:
+                # Still read by a preview (its image nodes, a copy's shared material): those
+                # users now read the new bake, and the old image goes instead of lingering
+                # beside a "<name>.001" new one.
+                old.user_remap(img)
                 bpy.data.images.remove(old)
+            same = bpy.data.images.get(image_name(obj.name, part))
+            if same is not None and same != img and same.users == 0:
+                bpy.data.images.remove(same)
             img.name = image_name(obj.name, part)
         obj[IMAGES_PROP] = dict(new)
         pnames = [_part_of(e["file"]) for e in side["files"]["transfer"]]

@@ -103,6 +103,40 @@ def test_vertex_and_texel_bakes_coexist_and_clear(addon, clean_scene):
     assert not [g for g in bpy.data.node_groups if g.name.startswith("PRT Texel")]
 
 
+def _preview_images(obj):
+    """Images the object's materials read (through node groups too)."""
+    out, stack = set(), [s.material.node_tree for s in obj.material_slots if s.material and s.material.node_tree]
+    while stack:
+        tree = stack.pop()
+        for n in tree.nodes:
+            if n.type == "TEX_IMAGE" and n.image is not None:
+                out.add(n.image)
+            elif n.type == "GROUP" and n.node_tree is not None:
+                stack.append(n.node_tree)
+    return out
+
+
+def test_rebake_under_a_preview_replaces_the_images(addon, clean_scene):
+    """Re-baking while the preview reads the images (and after a rename) leaves one set of
+    images, named for the object, which the preview reads; the old ones used to stay beside
+    "<name>.001" new ones, one more set per bake."""
+    products = _m(addon, "addon.products")
+    plane, _cube = _scene(samples=8)
+    w = products.get(KIND).writer
+    assert bpy.ops.prt.bake_texels(resolution=8, margin=0) == {"FINISHED"}
+    assert bpy.ops.prt.setup_preview() == {"FINISHED"}
+    for res, name in ((16, "Ground"), (8, "Floor")):
+        plane.name = name
+        S.select(plane)
+        assert bpy.ops.prt.bake_texels(resolution=res, margin=0) == {"FINISHED"}
+        imgs = w.images(plane)
+        assert sorted(i.name for i in imgs.values()) == sorted(f"PRT Texel {name} {p}" for p in imgs)
+        assert sorted(i.name for i in bpy.data.images if i.name.startswith("PRT Texel")) == \
+            sorted(i.name for i in imgs.values())
+        read = _preview_images(plane)
+        assert read and read <= set(imgs.values()) and all(tuple(i.size) == (res, res) for i in read)
+
+
 def test_copy_does_not_own_the_bake(addon, clean_scene):
     products = _m(addon, "addon.products")
     plane, _cube = _scene()
