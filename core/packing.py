@@ -16,6 +16,7 @@ Coefficient order and sign convention are :mod:`core.sh`'s. Kept bpy-free.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import re
 
@@ -49,8 +50,10 @@ def order_for_vec4_count(per_channel: int) -> int | None:
     return None
 
 
+@functools.lru_cache(maxsize=64)
 def pattern_regex(pattern: str, channels=CHANNELS) -> re.Pattern:
-    """A regex matching every name of ``pattern`` (any channel of ``channels``, any ``k``)."""
+    """A regex matching every name of ``pattern`` (any channel of ``channels``, any ``k``).
+    Cached: staleness checks ask it for every attribute of every mesh."""
     if "{c}" not in pattern or "{k}" not in pattern:
         raise ValueError(f"a layout pattern needs the fields {{c}} and {{k}}, got {pattern!r}")
     chan = "|".join(re.escape(c) for c in channels)
@@ -68,7 +71,7 @@ class Layout:
     channels: tuple = CHANNELS
 
     def __post_init__(self):
-        pattern_regex(self.pattern, self.channels)  # validates the pattern
+        pattern_regex(self.pattern, tuple(self.channels))  # validates the pattern
         vec4_count(self.coefficients)
 
     @classmethod
@@ -100,7 +103,7 @@ class Layout:
 
     def owns(self, name: str) -> bool:
         """Whether ``name`` is a name of this pattern (any coefficient count)."""
-        return pattern_regex(self.pattern, self.channels).match(name) is not None
+        return pattern_regex(self.pattern, tuple(self.channels)).match(name) is not None
 
     def pack(self, array) -> dict[str, np.ndarray]:
         """``(V, n, C)`` → ``{name: (V*4,) float32 C-contiguous}`` (ready for ``foreach_set``)."""

@@ -146,13 +146,25 @@ def restore(obj) -> bool:
 
 
 def _remove_last_slot(obj):
-    """Drop the slot setup() added (``materials.pop()`` alone leaves the object's slot count)."""
+    """Drop the (empty, last) slot setup() added. Through the mesh's material list, which
+    resizes the slots of every object using the mesh: ``clear()`` when it is the only one
+    (``pop()`` of a mesh's last material leaves the object's slot, in 4.5 and 5.2), ``pop()``
+    otherwise; ``object.material_slot_remove`` only where the object kept the slot all the
+    same. The operator is not the first choice: each call evaluates the depsgraph and runs
+    every handler, so clearing N previews cost O(N²) (10.7 s for 300 objects)."""
+    n = len(obj.material_slots)
+    if len(obj.data.materials) == 1:
+        obj.data.materials.clear()
+    else:
+        obj.data.materials.pop()
+    if len(obj.material_slots) < n:
+        return
     obj.active_material_index = len(obj.material_slots) - 1
     try:
         with bpy.context.temp_override(object=obj, active_object=obj):
             bpy.ops.object.material_slot_remove()
     except (RuntimeError, AttributeError, TypeError):
-        obj.data.materials.pop()
+        pass
 
 
 def set_mix(mats, mix: float):

@@ -180,6 +180,28 @@ def test_handler_does_no_work_when_nothing_changed(addon, clean_scene, monkeypat
     assert projected == []
 
 
+def test_removing_many_previews_evaluates_the_scene_once_not_per_object(addon, clean_scene):
+    """Clear / Remove Preview on N objects whose slot the preview added: the slot goes through
+    the mesh's material list, not one ``material_slot_remove`` operator per object (each of
+    those evaluated the depsgraph and ran every handler: 300 objects took 10.7 s)."""
+    handlers = S.mod(addon, "handlers")
+    objs = [S.baked_grid(addon, 2, name=f"G{i:02d}", location=(3.2 * i, 0.0, 0.0), subdivisions=1)[0]
+            for i in range(12)]
+    assert all(len(o.material_slots) == 0 for o in objs)
+    assert bpy.ops.prt.setup_preview(scope="ALL") == {"FINISHED"}
+    assert all(len(o.material_slots) == 1 for o in objs)
+    bpy.context.view_layer.update()
+    for op, kw in ((bpy.ops.prt.remove_preview, {"scope": "ALL"}), (bpy.ops.prt.clear, {"all_objects": True})):
+        calls = handlers.stats["calls"]
+        assert op(**kw) == {"FINISHED"}
+        assert handlers.stats["calls"] - calls <= 2, "the handlers ran once per object"
+        assert all(len(o.material_slots) == 0 for o in objs)   # the added slots are gone
+        assert not [m for m in bpy.data.materials if m.name.startswith("PRT Preview")]
+        if op == bpy.ops.prt.remove_preview:
+            assert bpy.ops.prt.setup_preview(scope="ALL") == {"FINISHED"}
+            bpy.context.view_layer.update()
+
+
 def test_frame_change_updates_animated_lighting(addon, clean_scene):
     obj, mapping, _bg, _sun = _lit_scene(addon, clean_scene)
     sock = mapping.inputs["Rotation"]
