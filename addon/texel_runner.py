@@ -256,7 +256,10 @@ class TexelRunner(runner.BakeRunner):
                 "topology_hash": mesh_attributes.topology_hash(inp.faces, inp.vertex_count),
                 "texels": {k: v for k, v in tstats.items() if isinstance(v, (int, float, str))},
                 "convention": res.metadata.get("convention"),
-                "core": {**{k: v for k, v in res.metadata.items() if k not in ("source",)},
+                # The bake's metadata with this object's own target only: every target's stats
+                # in every object's sidecar made N objects write O(N²) JSON (10 ms an object at 100).
+                "core": {**{k: v for k, v in res.metadata.items() if k not in ("source", "targets")},
+                         "targets": {inp.name: tstats},
                          "source": {k: v for k, v in (res.metadata.get("source") or {}).items()
                                     if isinstance(v, (int, float, str, bool))}},
             }

@@ -28,6 +28,7 @@ the bake's metadata. :func:`read_images` rebuilds the arrays from it alone.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -73,10 +74,12 @@ def sampler_count(order: int, packing: str = "rgb", lobes: int = 0) -> dict:
 
 
 def write_images(folder, name: str, arrays: dict, metadata: dict, packing: str = "rgb",
-                 pixel_type: str = "float", frame: str = "world") -> dict:
+                 pixel_type: str = "float", frame: str = "world", durable: bool = True) -> dict:
     """Write one target's images and sidecar into ``folder`` (created if missing); returns the
     sidecar (a dict, also written as ``STEM.prt.json``). All files appear together or not at
-    all (:func:`core.fileio.staged_dir`).
+    all (:func:`core.fileio.staged_dir`); ``durable=False`` writes straight into ``folder``
+    with no staging and no fsync, for a private temporary folder whose files are read back
+    at once (packed storage: the .blend's own save is what must be durable).
 
     arrays : the target's arrays of a texel result (``transfer``, ``coverage`` and, for LDPRT
     maps, ``axes_tangent``, ``zh``, ``error``). frame : what the transfer's frame is
@@ -140,7 +143,7 @@ def write_images(folder, name: str, arrays: dict, metadata: dict, packing: str =
     }
     os.makedirs(os.fspath(folder), exist_ok=True)
     attrs = {"prt_product": sidecar["product"], "prt_sidecar": f"{st}.prt.json"}
-    with fileio.staged_dir(folder) as tmp:
+    with (fileio.staged_dir(folder) if durable else contextlib.nullcontext(os.fspath(folder))) as tmp:
         for fname, chans in planes.items():
             imageio.write_exr(os.path.join(tmp, fname), chans, header_attrs=attrs, pixel_type=pixel_type)
         with open(os.path.join(tmp, f"{st}.prt.json"), "w", encoding="utf-8") as fh:

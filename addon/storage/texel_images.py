@@ -276,7 +276,8 @@ class TexelWriter:
             folder = tmpdir
         new = {}
         try:
-            side = texel_exr.write_images(folder, obj.name, arrays, core_meta, packing=packing, frame="object")
+            side = texel_exr.write_images(folder, obj.name, arrays, core_meta, packing=packing, frame="object",
+                                          durable=storage == "file")  # packed: a private temp folder
             side_json = json.dumps(side, sort_keys=True, default=str)
             files = [e["file"] for e in side["files"]["transfer"]] + [side["files"]["coverage"]["file"]]
             for key in ("axes_tangent", "zh"):                 # LDPRT maps, when baked
