@@ -122,6 +122,20 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _settings_problem(args, mode) -> str:
+    """Why the transfer settings given on the command line are invalid ('' when they are not):
+    the core's own checks (``BakeSettings.validate``) on the values given, the rest defaulted."""
+    from ..core import transfer
+
+    given = {k: v for k, v in (("order", args.order), ("samples", args.samples), ("bounces", args.bounces),
+                                ("seed", args.seed), ("sampling", args.sampling)) if v is not None}
+    try:
+        transfer.BakeSettings(mode=mode, **given).validate()
+    except ValueError as ex:
+        return str(ex)
+    return ""
+
+
 def _err(msg):
     print(f"prt_bake: error: {msg}", file=sys.stderr, flush=True)
 
@@ -185,6 +199,10 @@ def _bake(argv, stop, temps) -> int:
     if args.ldprt and not 1 <= args.ldprt <= 4:
         _err(f"--ldprt must be 0 (off) or 1..4 lobes, got {args.ldprt}")
         return EXIT_USAGE
+    problem = _settings_problem(args, mode)
+    if problem:  # the core's own check, before the file opens; exit 1 as every core ValueError
+        _err(problem)
+        return EXIT_FAIL
     problem = texel_cli.check(args)
     if problem:
         _err(problem)

@@ -453,7 +453,7 @@ def plan(view_layer, receivers=None, visible_set=None):
         objs = [view_layer.objects[n] for n in receivers]
         bad = [_not_receivable(o) for o in objs if o.type not in RECEIVER_TYPES]
         if bad:
-            raise ValueError("Cannot bake " + "; ".join(bad))
+            raise ValueError("Cannot bake: " + "; ".join(bad))
         unrendered = [f"{o.name!r} ({why})" for o in objs for why in [not_rendered_reason(o, view_layer, vis)] if why]
         if unrendered:
             raise ValueError("Cannot bake object(s) that do not render: " + "; ".join(unrendered))

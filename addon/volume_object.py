@@ -32,7 +32,10 @@ def describe(obj) -> str:
     t = getattr(obj, "type", None)
     if t == "LIGHT_PROBE":
         return f"a Light Probe {str(getattr(obj.data, 'type', '?')).title()}"
-    return f"a {str(t).lower().replace('_', ' ')} object" if t else "not an object"
+    if not t:
+        return "not an object"
+    word = str(t).lower().replace("_", " ")
+    return f"{'an' if word[0] in 'aeiou' else 'a'} {word} object"  # "an empty object", "a curve object"
 
 
 def not_volume_reason(obj) -> str | None:

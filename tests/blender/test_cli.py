@@ -70,6 +70,21 @@ def test_cli_exit_codes(cli, scene_file, argv, code, capsys):
     assert "error" in err.lower()
 
 
+@pytest.mark.parametrize("args, needle", [
+    (["--samples", "0"], "sample count must be at least 1"),
+    (["--order", "9"], "SH order 9 is out of range"),
+    (["--bounces", "65"], "bounces must be in 0..64"),
+    (["--seed", "-1"], "seed"),
+])
+def test_cli_bad_settings_fail_before_the_file_opens(cli, scene_file, monkeypatch, capsys, args, needle):
+    """The core's own settings check runs on the command line's values before the (possibly
+    large) scene is opened; exit code 1 as for every core ValueError (docs/blender.md)."""
+    opened = []
+    monkeypatch.setattr(cli.bpy.ops.wm, "open_mainfile", lambda **kw: opened.append(kw) or {"FINISHED"})
+    assert cli.cli_bake([str(scene_file), *args, "--in-place"]) == 1
+    assert needle in capsys.readouterr().err and opened == []
+
+
 def test_cli_help(cli, capsys):
     assert cli.cli_bake(["--help"]) == 0
     assert "blender -c prt_bake" in capsys.readouterr().out
