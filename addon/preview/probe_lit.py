@@ -320,6 +320,20 @@ def _targets(scene):
             if o.type == "MESH" and getattr(getattr(o, "prt_probe", None), "active", False)]
 
 
+def _volume_cleared(vol_obj) -> bool:
+    """The probe-lit preview's volume is gone or its bake was cleared (no metadata): the
+    preview is removed. A bake that is only stale or missing its atlas file keeps the
+    preview, with a note, until it is re-baked or found."""
+    if vol_obj is None:
+        return True
+    try:
+        from .. import volume_object
+
+        return volume_object.is_volume(vol_obj) and _writer().metadata(vol_obj) is None
+    except ReferenceError:
+        return True
+
+
 def has_targets(scene) -> bool:
     """Some object of ``scene`` has a probe-lit preview (the index: no scan on a redraw)."""
     return scene is not None and bool(_probe_users(scene)[0])
@@ -366,6 +380,17 @@ def _sync(scene, depsgraph, force, result):
     targets, displays = _probe_users(scene, depsgraph)
     if not targets and not displays:
         return
+    gone = [o for o in targets if _volume_cleared(o.prt_probe.volume)]
+    for obj in gone:  # its volume's bake was cleared (or the volume deleted): no light to show
+        vol = obj.prt_probe.volume
+        remove(obj, keep_mode=True)
+        obj.prt_probe.note = (f"removed: volume {vol.name!r} has no bake any more (bake it and set up "
+                              "the probe lighting again)" if vol is not None else
+                              "removed: its volume was deleted")
+        _log.info("PRT probe lit: %s: %s", obj.name, obj.prt_probe.note)
+        result["objects"].append(obj.name)
+    if gone:
+        targets, displays = _probe_users(scene)
     L = _scene_lighting(scene, depsgraph)
     if L is None:
         return

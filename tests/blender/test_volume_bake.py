@@ -277,6 +277,34 @@ def test_probe_lit_handler_keeps_an_index_of_its_objects(m, clean_scene, addon):
     assert not bpy.ops.prt.remove_probe_lit.poll()      # nothing probe-lit: the button is off
 
 
+def test_clearing_the_volume_removes_its_probe_lit_previews(m, clean_scene, addon):
+    """A probe-lit preview whose volume bake is cleared (or whose volume is deleted) goes, its
+    materials restored and its mode kept; one whose volume is only stale stays, with a note."""
+    scene = clean_scene
+    ground, wall, vol, spheres = _small(addon, scene)
+    r = m.volume_runner.VolumeRunner(bpy.context, vol)
+    assert r.run_blocking()
+    r.finish()
+    a, b = spheres["Open"], spheres["Near"]
+    mats = {o.name: [s.material for s in o.material_slots] for o in (a, b)}
+    for o in (a, b):
+        m.probe_lit.setup(o, scene, vol, "OBJECT")
+    vl = bpy.context.view_layer
+    vl.update()
+    vol.location.x += 0.2                                 # stale, still baked: kept
+    vl.update()
+    assert a.prt_probe.active and b.prt_probe.active
+    vol.location.x -= 0.2
+    vl.update()
+    assert m.products.clear(vol)                          # the bake goes: the previews go
+    vl.update()
+    for o in (a, b):
+        assert not o.prt_probe.active and o.prt_probe.mode == "OBJECT"
+        assert [s.material for s in o.material_slots] == mats[o.name]
+        assert "has no bake" in o.prt_probe.note
+    assert m.probe_lit._probe_users(scene)[0] == []
+
+
 def test_volume_panels_draw(m, clean_scene, addon):
     import test_bake_panels as TP
 
