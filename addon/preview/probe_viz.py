@@ -18,6 +18,7 @@ COLOR_ATTR = "prt_probe_color"
 MATERIAL = ".PRT Probe Display"
 INVALID_COLOR = (1.0, 0.0, 0.0)
 _sigs: dict = {}  # volume session_uid -> signature drawn
+_geom_sigs: dict = {}  # volume session_uid -> (volume state key, probe size) of the drawn spheres
 
 
 def displayed_volumes(scene) -> list:
@@ -41,6 +42,7 @@ def remove(vol_obj) -> bool:
 
     o = display_object(vol_obj)
     _sigs.pop(vol_obj.session_uid, None)
+    _geom_sigs.pop(vol_obj.session_uid, None)
     if o is None:
         return False
     mesh = o.data
@@ -118,17 +120,28 @@ def refresh(vol_obj, L_world, lsig, force: bool = False) -> bool:
     P = vol.grid.count
     centres = (vol.grid.points().reshape(P, 3) + vol.offset.reshape(P, 3).astype(np.float64))
     valid = vol.valid.reshape(P)
-    r = size * float(vol.grid.spacing.min()) * np.where(valid, 1.0, 0.5)
     nv = len(sv)
-    pos = (centres[:, None, :] + r[:, None, None] * sv[None]).reshape(-1, 3)
-    faces = (sf[None] + (np.arange(P) * nv)[:, None, None]).reshape(-1, 3)
     R = rad.reshape((P,) + rad.shape[3:])
-    col = np.empty((P, nv, 3))
-    for p in range(P):  # P small spheres: a (nv, 3) evaluation each
-        col[p] = probe_lit_group.exit_radiance(R[p], sv, (1.0, 1.0, 1.0))
+    # The probe-lit groups' shading (probe_lit_group.exit_radiance, albedo 1) for every probe
+    # at once: one weight set per probe, one monomial table for the shared sphere (a loop over
+    # probes took 1.7 s at 32³).
+    W = probe_lit_group.monomial_weights(R)  # (P, 9, 3)
+    col = np.maximum(np.einsum("vt,ptc->pvc", probe_lit_group.monomials(sv), W), 0.0)
     col[~valid] = INVALID_COLOR
     rgba = np.ones((P * nv, 4), dtype=np.float32)
     rgba[:, :3] = col.reshape(-1, 3)
+    geom = (st.key, round(size, 6))
+    if o is not None and _geom_sigs.get(vol_obj.session_uid) == geom and o.data is not None \
+            and len(o.data.vertices) == P * nv and COLOR_ATTR in o.data.attributes:
+        # Only the lighting changed: recolour the spheres in place (rebuilding the mesh of
+        # P × nv vertices on every lighting change cost most of a refresh).
+        o.data.attributes[COLOR_ATTR].data.foreach_set("color", rgba.ravel())
+        o.data.update()
+        _sigs[vol_obj.session_uid] = sig
+        return True
+    r = size * float(vol.grid.spacing.min()) * np.where(valid, 1.0, 0.5)
+    pos = (centres[:, None, :] + r[:, None, None] * sv[None]).reshape(-1, 3)
+    faces = (sf[None] + (np.arange(P) * nv)[:, None, None]).reshape(-1, 3)
     name = PREFIX + vol_obj.name
     mesh = bpy.data.meshes.new(name)
     mesh.vertices.add(len(pos))
@@ -157,4 +170,5 @@ def refresh(vol_obj, L_world, lsig, force: bool = False) -> bool:
         if old is not None and old.users == 0:
             bpy.data.meshes.remove(old)
     _sigs[vol_obj.session_uid] = sig
+    _geom_sigs[vol_obj.session_uid] = geom
     return True

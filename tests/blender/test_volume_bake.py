@@ -305,6 +305,41 @@ def test_clearing_the_volume_removes_its_probe_lit_previews(m, clean_scene, addo
     assert m.probe_lit._probe_users(scene)[0] == []
 
 
+def test_probe_display_recolours_in_place_on_a_lighting_change(m, clean_scene, addon):
+    """Shown probes follow the lighting by recolouring the same mesh (it used to be rebuilt,
+    and each probe shaded in a Python loop: 1.5 s per lighting change at 32³), with the colours
+    a full rebuild gives."""
+    scene = clean_scene
+    ground, wall, vol, spheres = _small(addon, scene)
+    r = m.volume_runner.VolumeRunner(bpy.context, vol)
+    assert r.run_blocking()
+    r.finish()
+    viz = importlib.import_module(addon.__name__ + ".addon.preview.probe_viz")
+    vol.prt_volume.show_probes = True
+    vl = bpy.context.view_layer
+    vl.update()
+    disp = viz.display_object(vol)
+    mesh = disp.data.as_pointer()
+
+    def colours():
+        c = np.empty(len(disp.data.vertices) * 4, np.float32)
+        disp.data.attributes[viz.COLOR_ATTR].data.foreach_get("color", c)
+        return c
+
+    before = colours()
+    scene.prt_light.auto_update = True
+    next(o for o in scene.objects if o.type == "LIGHT").rotation_euler.x += 0.6
+    vl.update()
+    after = colours()
+    assert disp.data.as_pointer() == mesh                 # recoloured, not rebuilt
+    assert np.abs(after - before).max() > 1e-3            # the new lighting shows
+    viz.remove(vol)                                       # a full rebuild under the same lighting
+    L = m.probe_lit._scene_lighting(scene, None)
+    viz.refresh(vol, L, m.probe_lit._lighting_key(scene), force=True)
+    disp = viz.display_object(vol)
+    np.testing.assert_allclose(colours(), after, atol=1e-6)
+
+
 def test_volume_panels_draw(m, clean_scene, addon):
     import test_bake_panels as TP
 
