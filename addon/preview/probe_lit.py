@@ -170,8 +170,9 @@ def _fill_atlas(vol_obj, st: _VolumeState):
     img.file_format = "OPEN_EXR"
     try:
         img.pack()  # kept in the .blend as a float EXR (renders without the add-on's handlers)
-    except RuntimeError:
-        pass
+    except RuntimeError as ex:  # still drawn now; refilled by the handler after a reload
+        _log.warning("PRT probe lit: the probe atlas %r could not be packed into the .blend (%s); "
+                     "it is refilled when the file is opened with the add-on enabled", img.name, ex)
     stats["atlas_fills"] += 1
     return img
 
