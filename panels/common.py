@@ -98,6 +98,8 @@ def draw_bake_report(layout, context):
 
 
 def draw_object_status(layout, obj):
+    """The active mesh's role and the status of every product baked on it (transfer with its
+    LDPRT lobes, texel images), or why it is not baked."""
     if obj is None or obj.type != "MESH":
         layout.label(text="No active mesh object")
         return
@@ -105,22 +107,27 @@ def draw_object_status(layout, obj):
     col.use_property_split = True
     col.use_property_decorate = False
     col.prop(obj.prt, "role")
-    st = products.status(obj)
-    if not st.baked:
+    baked = [k for k in products.baked_kinds(obj) if k != "ldprt"]  # LDPRT: shown with its transfer
+    if not baked:
+        st = products.status(obj)
         col.label(text=st.text, icon="DOT")
         for line in st.details:
             col.label(text=line, icon="INFO")
         return
-    if st.stale:
-        box = layout.box()
-        box.label(text="Bake is stale: re-bake", icon="ERROR")
-        box.label(text=st.stale)
-    else:
-        layout.label(text=st.text, icon="CHECKMARK")
-    col = layout.column(align=True)
-    for line in st.details:
-        col.label(text=line)
-    lst = products.status(obj, "ldprt")            # LDPRT lobes fitted to the transfer
-    if lst.baked:
-        layout.label(text=("LDPRT stale: " + lst.stale) if lst.stale else "LDPRT " + lst.text[len("Baked: "):],
-                     icon="ERROR" if lst.stale else "NORMALS_VERTEX_FACE")
+    for kind in baked:
+        st = products.status(obj, kind)
+        if st.stale:
+            box = layout.box()
+            box.label(text="Bake is stale: re-bake" if kind == products.DEFAULT_KIND
+                      else f"{products.get(kind).label} is stale: re-bake", icon="ERROR")
+            box.label(text=st.stale)
+        else:
+            layout.label(text=st.text, icon="CHECKMARK")
+        col = layout.column(align=True)
+        for line in st.details:
+            col.label(text=line)
+        if kind == products.DEFAULT_KIND:
+            lst = products.status(obj, "ldprt")            # LDPRT lobes fitted to the transfer
+            if lst.baked:
+                layout.label(text=("LDPRT stale: " + lst.stale) if lst.stale else "LDPRT " + lst.text[len("Baked: "):],
+                             icon="ERROR" if lst.stale else "NORMALS_VERTEX_FACE")

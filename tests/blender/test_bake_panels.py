@@ -74,6 +74,30 @@ def test_panels_draw(clean_scene, addon):
         bpy.context.window_manager.prt_progress.running = False
 
 
+def test_object_status_shows_every_product_baked_on_the_object(clean_scene, addon):
+    """A texel-baked mesh is not "Not baked" in the panels; a vertex and a texel bake on one
+    object both show, each with its own stale warning."""
+    bpy.ops.mesh.primitive_plane_add(size=4)
+    plane = bpy.context.object
+    S.select(plane)
+    clean_scene.prt.samples = 4
+    assert bpy.ops.prt.bake_texels(resolution=8, margin=0) == {"FINISHED"}
+    log = _draw_all(addon, bpy.context)
+    labels = [t for k, t, *_ in log if k == "label"]
+    assert not any(t == "Not baked" for t in labels), labels
+    assert any(t.startswith("Baked: 8×8 texels") for t in labels), labels
+    assert bpy.ops.prt.bake_transfer() == {"FINISHED"}
+    labels = [t for k, t, *_ in _draw_all(addon, bpy.context) if k == "label"]
+    assert any(t.startswith("Baked: order") for t in labels) and any(t.startswith("Baked: 8×8 texels") for t in labels)
+    plane.modifiers.new("Sub", "SUBSURF")        # the vertex bake goes stale
+    plane.data.uv_layers[0].name = "Renamed"     # and the texel bake (its UV map is gone)
+    bpy.context.view_layer.update()
+    labels = [t for k, t, *_ in _draw_all(addon, bpy.context) if k == "label"]
+    assert "Bake is stale: re-bake" in labels
+    assert any(t.endswith("is stale: re-bake") and t != "Bake is stale: re-bake" for t in labels), labels
+    assert any("the UV map 'UVMap' the bake used is gone" in t for t in labels), labels
+
+
 def _mod(addon, name):
     return importlib.import_module(f"{addon.__name__}.{name}")
 
