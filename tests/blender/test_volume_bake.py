@@ -27,6 +27,16 @@ def _small(addon, scene, **kw):
     return ground, wall, vol, spheres
 
 
+def _baked_small(m, addon, scene, **kw):
+    """The small wall scene with its volume baked (blocking runner): ``(ground, wall, vol,
+    spheres, runner)``."""
+    ground, wall, vol, spheres = _small(addon, scene, **kw)
+    r = m.volume_runner.VolumeRunner(bpy.context, vol)
+    assert r.run_blocking()
+    r.finish()
+    return ground, wall, vol, spheres, r
+
+
 def test_bake_volume_operator_writes_atlas_sidecar_and_metadata(m, clean_scene, addon):
     scene = clean_scene
     ground, wall, vol, spheres = _small(addon, scene)
@@ -93,10 +103,7 @@ def test_atlas_roundtrip_equals_core_result_packed_and_file(m, clean_scene, addo
 
 def test_staleness_copies_and_clear(m, clean_scene, addon):
     scene = clean_scene
-    ground, wall, vol, spheres = _small(addon, scene)
-    r = m.volume_runner.VolumeRunner(bpy.context, vol)
-    assert r.run_blocking()
-    r.finish()
+    ground, wall, vol, spheres, r = _baked_small(m, addon, scene)
     w = m.products.get("volume_sh").writer
     vol.location.x += 0.3
     bpy.context.view_layer.update()
@@ -120,10 +127,7 @@ def test_staleness_copies_and_clear(m, clean_scene, addon):
 
 def test_export_writes_npz_the_core_reads(m, clean_scene, addon, tmp_path):
     scene = clean_scene
-    ground, wall, vol, spheres = _small(addon, scene)
-    r = m.volume_runner.VolumeRunner(bpy.context, vol)
-    assert r.run_blocking()
-    r.finish()
+    ground, wall, vol, spheres, r = _baked_small(m, addon, scene)
     export = importlib.import_module(addon.__name__ + ".addon.export")
     side = export.EXPORTERS["volume_sh"].export(bpy.context, [vol], str(tmp_path / "out.json"))
     e = side["volumes"][0]
@@ -245,10 +249,7 @@ def test_probe_lit_handler_keeps_an_index_of_its_objects(m, clean_scene, addon):
     the lit object still follows its moves, and duplicates, set-up, removal and the Show
     Probes toggle are all seen (the objects are found again after each of them)."""
     scene = clean_scene
-    ground, wall, vol, spheres = _small(addon, scene)
-    r = m.volume_runner.VolumeRunner(bpy.context, vol)
-    assert r.run_blocking()
-    r.finish()
+    ground, wall, vol, spheres, r = _baked_small(m, addon, scene)
     lit = spheres["Open"]
     m.probe_lit.setup(lit, scene, vol, "OBJECT")
     vl = bpy.context.view_layer
@@ -281,10 +282,7 @@ def test_clearing_the_volume_removes_its_probe_lit_previews(m, clean_scene, addo
     """A probe-lit preview whose volume bake is cleared (or whose volume is deleted) goes, its
     materials restored and its mode kept; one whose volume is only stale stays, with a note."""
     scene = clean_scene
-    ground, wall, vol, spheres = _small(addon, scene)
-    r = m.volume_runner.VolumeRunner(bpy.context, vol)
-    assert r.run_blocking()
-    r.finish()
+    ground, wall, vol, spheres, r = _baked_small(m, addon, scene)
     a, b = spheres["Open"], spheres["Near"]
     mats = {o.name: [s.material for s in o.material_slots] for o in (a, b)}
     for o in (a, b):
@@ -310,10 +308,7 @@ def test_probe_display_recolours_in_place_on_a_lighting_change(m, clean_scene, a
     and each probe shaded in a Python loop: 1.5 s per lighting change at 32³), with the colours
     a full rebuild gives."""
     scene = clean_scene
-    ground, wall, vol, spheres = _small(addon, scene)
-    r = m.volume_runner.VolumeRunner(bpy.context, vol)
-    assert r.run_blocking()
-    r.finish()
+    ground, wall, vol, spheres, r = _baked_small(m, addon, scene)
     viz = importlib.import_module(addon.__name__ + ".addon.preview.probe_viz")
     vol.prt_volume.show_probes = True
     vl = bpy.context.view_layer
