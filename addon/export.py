@@ -152,12 +152,24 @@ def export_gltf(context, objects, path: str, fmt: str = "GLTF_SEPARATE", materia
     return path
 
 
+def lighting_section(scene) -> dict | None:
+    """The scene's stored SH lighting as every sidecar writes it (world frame, order 8, RGB
+    radiance), or None when there is none."""
+    from . import lighting
+
+    L = lighting.stored(scene)
+    if L is None:
+        return None
+    return {"frame": "world", "order": lighting.MAX_ORDER, "channels": "rgb",
+            "source": scene.prt_light.source, "coefficients": np.round(L, 9).tolist()}
+
+
 def export(context, objects, filepath: str, *, npz: bool = True, gltf: bool = True,
            gltf_format: str = "GLTF_SEPARATE", include_lighting: bool = True, log=None,
            vertex_colors: bool = True, **_ignored) -> dict:
     """Write the transfer export for ``objects`` (baked meshes; their LDPRT lobes as a section).
     Returns the sidecar dict (with paths). Options of other products' exports are ignored."""
-    from . import lighting, products
+    from . import products
 
     writer = products.get(EXPORTERS["sh_transfer"].kind).writer
     objects = [o for o in objects if products.is_baked(o, writer.kind)]
@@ -217,12 +229,9 @@ def export(context, objects, filepath: str, *, npz: bool = True, gltf: bool = Tr
     ldprt_section = export_ldprt.add_to_export(context, objects, entries, stem, npz, log)
     if ldprt_section is not None:
         sidecar["ldprt"] = ldprt_section
-    if include_lighting:
-        L = lighting.stored(context.scene)
-        if L is not None:
-            sidecar["lighting"] = {"frame": "world", "order": lighting.MAX_ORDER, "channels": "rgb",
-                                   "source": context.scene.prt_light.source,
-                                   "coefficients": np.round(L, 9).tolist()}
+    section = lighting_section(context.scene) if include_lighting else None
+    if section is not None:
+        sidecar["lighting"] = section
     if gltf:
         ext = ".glb" if gltf_format == "GLB" else ".gltf"
         path = export_gltf(context, objects, stem + ext, gltf_format, tangents=ldprt_section is not None,

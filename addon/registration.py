@@ -1,6 +1,4 @@
 """Registers every class of the add-on, in one place and one order."""
-import bpy
-
 from .. import operators, panels
 from . import cli, handlers, lighting, preferences, preview, props, volume_props
 from .preview import probe_lit

@@ -63,6 +63,20 @@ EXTRACT_SHARE, SETUP_SHARE = 0.03, 0.05
 LDPRT_SHARE = 0.05   # the LDPRT fit after the transfer (when asked for) fills the last 5 %
 
 
+def job_steps(job, end: float = 1.0, stop_before_done: bool = False):
+    """A core job's :class:`Progress` steps with their fractions moved into
+    ``[SETUP_SHARE, end]`` of the whole operation; ``stop_before_done``: end before the job's
+    final "done" step (a further pass follows). The job's generator is closed on any exit."""
+    inner = job.steps()
+    try:
+        for p in inner:
+            if stop_before_done and p.stage == "done":
+                break
+            yield p._replace(fraction=SETUP_SHARE + (end - SETUP_SHARE) * p.fraction)
+    finally:
+        inner.close()
+
+
 class _NotStarted:
     """``BakeRunner.bake`` while the scene is still being extracted: no core job, no result."""
 
@@ -136,15 +150,9 @@ class BakeRunner(StepsRunner):
             gather.close()
         yield Progress(EXTRACT_SHARE, "prepare", 0, 0.0)
         self.bake = self.product.make_job([i.mesh_input() for i in self.inputs], core_settings, self.log)
-        inner = self.bake.steps()
         end = 1.0 - (LDPRT_SHARE if self.ldprt_settings is not None else 0.0)
-        try:
-            for p in inner:
-                if p.stage == "done" and self.ldprt_settings is not None:
-                    break                     # the LDPRT fit follows: not done yet
-                yield p._replace(fraction=SETUP_SHARE + (end - SETUP_SHARE) * p.fraction)
-        finally:
-            inner.close()
+        # with LDPRT the fit follows: the transfer's "done" is not the end
+        yield from job_steps(self.bake, end, stop_before_done=self.ldprt_settings is not None)
         yield from self._post_steps(end)
 
     def _post_steps(self, end):

@@ -8,8 +8,6 @@ from __future__ import annotations
 import json
 import os
 
-import numpy as np
-
 from ..core import fileio, sh
 
 FORMAT_NAME = "prt-baker-texel-export"
@@ -29,8 +27,8 @@ def export(context, objects, filepath: str, *, include_lighting=True, log=None, 
     import bpy
 
     from ..core import texel_exr
-    from . import lighting, products
-    from .export import _stem, safe_name
+    from . import products
+    from .export import _stem, lighting_section, safe_name
 
     w = products.get("sh_transfer_texel").writer
     objs = [o for o in objects if w.is_baked(o)]
@@ -52,11 +50,9 @@ def export(context, objects, filepath: str, *, include_lighting=True, log=None, 
     index = {"format": FORMAT_NAME, "format_version": FORMAT_VERSION,
              "generator": f"PRT Baker (Blender {bpy.app.version_string})", "convention": sh.convention(),
              "frame": "object", "objects": entries}
-    if include_lighting:
-        L = lighting.stored(context.scene)
-        if L is not None:
-            index["lighting"] = {"frame": "world", "order": lighting.MAX_ORDER, "channels": "rgb",
-                                 "coefficients": np.round(L, 9).tolist()}
+    section = lighting_section(context.scene) if include_lighting else None
+    if section is not None:
+        index["lighting"] = section
     with fileio.atomic_write(stem + ".texels.json", "w", encoding="utf-8") as fh:
         json.dump(index, fh, indent=1)
     index["paths"] = {"json": stem + ".texels.json"}

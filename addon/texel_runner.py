@@ -208,12 +208,7 @@ class TexelRunner(runner.BakeRunner):
             targets.append(core_texel.TexelTarget(by_name[inp.name], uv, normals=nrm, tangents=tan, high=self.high,
                                                   cage=self.cage))
         self.bake = core_texel.TexelBake(meshes, targets, core_settings, self.texel, self.log)
-        inner = self.bake.steps()
-        try:
-            for p in inner:
-                yield p._replace(fraction=runner.SETUP_SHARE + (1.0 - runner.SETUP_SHARE) * p.fraction)
-        finally:
-            inner.close()
+        yield from runner.job_steps(self.bake)
 
     def status_text(self) -> str:
         return super().status_text().replace("PRT bake", "PRT texel bake", 1)

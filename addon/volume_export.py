@@ -31,8 +31,8 @@ def export(context, objects, filepath: str, *, npz: bool = True, atlas: bool = T
     import bpy
 
     from ..core import imageio, volume_ops
-    from . import lighting, products
-    from .export import _stem, safe_name
+    from . import products
+    from .export import _stem, lighting_section, safe_name
     from .storage import volume_images
 
     w = products.get("volume_sh").writer
@@ -69,11 +69,9 @@ def export(context, objects, filepath: str, *, npz: bool = True, atlas: bool = T
                "generator": f"PRT Baker (Blender {bpy.app.version_string})", "convention": sh.convention(),
                "frame": "world", "formula": "R[a,c] = sum_b matrix[i,j,k,a,b,c] * light[b,c] (radiance SH)",
                "volumes": entries}
-    if include_lighting:
-        L = lighting.stored(context.scene)
-        if L is not None:
-            sidecar["lighting"] = {"frame": "world", "order": lighting.MAX_ORDER, "channels": "rgb",
-                                   "coefficients": np.round(L, 9).tolist()}
+    section = lighting_section(context.scene) if include_lighting else None
+    if section is not None:
+        sidecar["lighting"] = section
     with fileio.atomic_write(stem + ".volumes.json", "w", encoding="utf-8") as fh:
         json.dump(sidecar, fh, indent=1)
     sidecar["paths"] = {"json": stem + ".volumes.json"}

@@ -133,12 +133,7 @@ class VolumeRunner(StepsRunner):
             given = given(self.inputs)
         self.bake = volume.VolumeBake(meshes, core_settings, self.log, name=self.volume_name,
                                       surface_transfer=given)
-        inner = self.bake.steps()
-        try:
-            for p in inner:
-                yield p._replace(fraction=runner.SETUP_SHARE + (1.0 - runner.SETUP_SHARE) * p.fraction)
-        finally:
-            inner.close()
+        yield from runner.job_steps(self.bake)
 
     # ---- driving: step / advance / fraction / status_text from modal.StepsRunner
     def cancel(self):

@@ -18,6 +18,7 @@ per timer tick) and :func:`run` (blocking, with a progress callback).
 """
 from __future__ import annotations
 
+import abc
 import concurrent.futures as cf
 import dataclasses
 import os
@@ -58,9 +59,10 @@ class Cancelled(Exception):
     """Raised by :func:`run` when the job was cancelled."""
 
 
-class ChunkedJob:
+class ChunkedJob(abc.ABC):
     """Base of every product job. Subclasses implement :meth:`passes`, :meth:`total_cost`
-    and :meth:`finish`; they set ``self.workers`` (0 = all cores)."""
+    and :meth:`finish` (abstract: a job missing one cannot be created); they set
+    ``self.workers`` (0 = all cores)."""
 
     workers: int = 0
     result = None
@@ -70,16 +72,17 @@ class ChunkedJob:
         self.timings: dict[str, float] = {}
 
     # -- to implement --------------------------------------------------------------------
+    @abc.abstractmethod
     def passes(self) -> Iterator[Pass]:
-        raise NotImplementedError
+        """The job's passes, in order (a generator: later passes may use earlier results)."""
 
+    @abc.abstractmethod
     def total_cost(self) -> float:
         """Sum of ``cost(item)`` over every pass (known up front, for the progress bar)."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def finish(self, rays: int):
         """Build and return the product's result once every pass has run."""
-        raise NotImplementedError
 
     # -- driving -------------------------------------------------------------------------
     def cancel(self):

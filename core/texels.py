@@ -339,7 +339,6 @@ def rasterize(uv, width: int, height: int | None = None, supersample: int = 1, c
     """
     W, H, s = check_resolution(width, width if height is None else height, supersample)
     uv = np.asarray(uv, dtype=np.float64)
-    F = len(uv)
     Wf, Hf = W * s, H * s
     # Fine sample grid: position (i + 0.5, j + 0.5) in units of a sub-cell, j counted from the
     # bottom (v = 0); texel col = i // s, row (top first) = H - 1 - j // s.

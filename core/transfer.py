@@ -40,16 +40,16 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Iterator, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
 from . import frames, jobs, raytrace, sampling, sh, sh_ops, sh_rotate
-from .jobs import Pass, Progress
+from .jobs import Pass
 from .log import Log
 from .points import SamplePoints, concat_points, vertex_points
 from .result import ProductResult
-from .scene import ROLES, MeshInput, PreparedScene, prepare as prepare_scene
+from .scene import MeshInput, PreparedScene, prepare as prepare_scene  # MeshInput: part of this module's API
 from .settings import Field, check_ranges, defaults
 
 KIND = "sh_transfer"

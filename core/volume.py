@@ -78,11 +78,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import jobs, raytrace, sampling, sh, sh_rotate
+from . import jobs, sampling, sh, sh_rotate
 from .jobs import Pass
 from .log import Log
 from .result import ProductResult
-from .scene import MeshInput, PreparedScene, prepare as prepare_scene
+from .scene import PreparedScene, prepare as prepare_scene
 from .settings import Field, check_ranges, defaults
 
 KIND = "volume_sh"

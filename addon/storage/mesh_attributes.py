@@ -311,10 +311,8 @@ class AttributeWriter:
         st = self.storage(obj)
         if st is None or st.owned:
             return None
-        name = owner.owner_name(st.holder, self.kind)
-        whose = f"'{name}'" if name and name != obj.name else "another object"
         what = "mesh" if st.where == "mesh" else "helper mesh"
-        return (f"its {what} holds the bake of {whose} (a copy or linked duplicate): "
+        return (f"its {what} holds the bake of {owner.whose(st.holder, self.kind, obj)} (a copy or linked duplicate): "
                 f"bake it to give it its own")
 
     def stale_reason(self, obj, meta=None, depsgraph=None, topology=None, positions=None) -> str | None:

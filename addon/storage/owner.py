@@ -85,6 +85,13 @@ def owner_name(holder, kind: str) -> str | None:
     return str(legacy) if legacy else None
 
 
+def whose(holder, kind: str, obj) -> str:
+    """The owner of ``holder``'s ``kind`` data, for a copy's messages: ``'A'``, or "another
+    object" when the tag names none (or names ``obj`` itself, renamed)."""
+    name = owner_name(holder, kind)
+    return f"'{name}'" if name and name != obj.name else "another object"
+
+
 def owns(obj, holder, kind: str) -> bool:
     """Whether the ``kind`` data on ``holder`` (a mesh or helper ``obj`` uses) is ``obj``'s."""
     if not shared(holder):

@@ -35,7 +35,7 @@ import tempfile
 import numpy as np
 
 from . import metadata, owner
-from .volume_images import Storage, _abspath, safe_name
+from .images import ImageWriter, abspath
 
 KIND = "sh_transfer_texel"
 IMAGES_PROP = "prt_texel_images"     # object ID property group: part name -> image
@@ -76,9 +76,10 @@ def load_exr_image(path: str, storage: str, rel: str):
     return img
 
 
-class TexelWriter:
+class TexelWriter(ImageWriter):
     """Stores texel bakes as images on mesh objects (see the module docstring); the interface
-    of :class:`.mesh_attributes.AttributeWriter` where the registry needs it."""
+    of :class:`.mesh_attributes.AttributeWriter` where the registry needs it (the shared
+    parts: :class:`.images.ImageWriter`)."""
 
     kind = KIND
     array = "transfer"
@@ -86,9 +87,8 @@ class TexelWriter:
     order_key = "prt_texel_order"
     pattern = NAME_PREFIX + "{part}"
     object_types = ("MESH",)
-
-    def __init__(self):
-        self._memo = {}
+    NOUN, VERB = "texel images", "are"
+    FOLDER = FOLDER
 
     # ---- layout
     def names(self, order: int) -> list[str]:
@@ -97,22 +97,7 @@ class TexelWriter:
     def owns_name(self, name: str) -> bool:
         return isinstance(name, str) and name.startswith(NAME_PREFIX)
 
-    def mesh_names(self, mesh) -> list[str]:
-        return []
-
-    def modifier(self, obj):
-        return None
-
-    def storage_mesh(self, obj):
-        return None
-
-    def sync_modifier(self, obj, extra=None) -> bool:
-        return False
-
     # ---- one object
-    def metadata(self, obj) -> dict | None:
-        return metadata.read(obj, self.kind)
-
     def images(self, obj) -> dict:
         """``{part: image}`` ``obj`` points at (owned or not)."""
         import bpy
@@ -128,49 +113,22 @@ class TexelWriter:
         first = (meta.get("parts") or ["T00"])[0]
         return imgs.get(first) or (imgs[sorted(imgs)[0]] if imgs else None)
 
-    def storage(self, obj) -> Storage | None:
-        if getattr(obj, "type", None) not in self.object_types:
-            return None
-        img = self.holder(obj)
-        if img is None:
-            return None
-        where = "packed" if img.packed_file is not None else "file"
-        return Storage(where, img, owner.owns(obj, img, self.kind))
-
-    def is_baked(self, obj) -> bool:
-        st = self.storage(obj)
-        return st is not None and st.owned and self.metadata(obj) is not None
-
-    def order(self, obj) -> int | None:
-        meta = self.metadata(obj)
-        return int(meta["order"]) if meta and meta.get("order") else None
-
     def uv_map(self, obj) -> str:
         return str((self.metadata(obj) or {}).get("uv_map") or "")
-
-    def not_owned_reason(self, obj) -> str | None:
-        st = self.storage(obj)
-        if st is None or st.owned:
-            return None
-        name = owner.owner_name(st.holder, self.kind)
-        whose = f"'{name}'" if name and name != obj.name else "another object"
-        return f"its texel images are the bake of {whose} (a copy): bake it to give it its own"
 
     def stale_reason(self, obj, meta=None, depsgraph=None, topology=None, positions=None) -> str | None:
         meta = self.metadata(obj) if meta is None else meta
         if meta is None:
             return None
-        st = self.storage(obj)
-        if st is None:
-            return "the baked texel images are missing"
-        if not st.owned:
-            return self.not_owned_reason(obj)
+        problem = self.ownership_problem(obj)
+        if problem:
+            return problem
         imgs = self.images(obj)
         missing = [p for p in meta.get("parts", []) if p not in imgs]
         if missing:
             return f"texel image(s) {', '.join(missing)} are missing"
         for img in imgs.values():
-            if img.packed_file is None and not os.path.isfile(_abspath(img)):
+            if img.packed_file is None and not os.path.isfile(abspath(img)):
                 return f"the texel image file is missing: {img.filepath}"
         uv = meta.get("uv_map")
         mesh = getattr(obj, "data", None)
@@ -238,21 +196,6 @@ class TexelWriter:
         self._memo.clear()
 
     # ---- writing and clearing
-    @staticmethod
-    def file_problem(obj_name: str) -> str | None:
-        """Why file storage for ``obj_name`` could not write its images next to the .blend (or
-        ``None``): asked before a bake, so an unwritable folder never costs the bake."""
-        import bpy
-
-        from ...core import fileio
-
-        if not bpy.data.filepath:
-            return ("Save the .blend file first: the texel images are written next to it "
-                    "(or choose Storage ▸ Packed)")
-        folder = bpy.path.abspath(f"//{FOLDER}/{safe_name(obj_name)}")
-        problem = fileio.folder_problem(folder)
-        return f"cannot write the texel images into {folder}: {problem}" if problem else None
-
     def write(self, obj, inp, arrays, entry: dict, storage: str = "packed", packing: str = "rgb") -> str:
         """Store one target's arrays (object space) on ``obj`` with metadata ``entry``. Every
         file is written (and every image loaded) before the previous bake is replaced."""
@@ -265,7 +208,7 @@ class TexelWriter:
         date = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
         core_meta = dict(entry.get("core") or {})
         core_meta["date"] = date
-        rel_dir = f"//{FOLDER}/{safe_name(obj.name)}"
+        rel_dir = self.file_target(obj.name)[0]
         tmpdir = None
         if storage == "file":
             if not bpy.data.filepath:

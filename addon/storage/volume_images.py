@@ -37,12 +37,12 @@ import datetime
 import json
 import math
 import os
-import re
 import tempfile
 
 import numpy as np
 
 from . import metadata, owner
+from .images import ImageWriter, abspath, safe_name
 
 KIND = "volume_sh"
 IMAGE_PROP = "prt_volume_image"     # object ID property -> the atlas image (holder)
@@ -151,23 +151,11 @@ def sidecar(meta: dict, layout: dict) -> dict:
     }
 
 
-def safe_name(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("._") or "volume"
-
-
 # ---------------------------------------------------------------- the writer
-class Storage:
-    """Where a volume object's data is: ``where`` ("packed" | "file"), the ``holder`` image,
-    and whether the object ``owned`` it."""
-
-    def __init__(self, where, holder, owned):
-        self.where, self.holder, self.owned = where, holder, owned
-        self.mesh = None
-
-
-class VolumeWriter:
+class VolumeWriter(ImageWriter):
     """Stores a volume bake on a Light Probe Volume object (see the module docstring); the same
-    interface as :class:`.mesh_attributes.AttributeWriter` where the registry needs it."""
+    interface as :class:`.mesh_attributes.AttributeWriter` where the registry needs it (the
+    shared parts: :class:`.images.ImageWriter`)."""
 
     kind = KIND
     array = "matrix"
@@ -175,9 +163,9 @@ class VolumeWriter:
     order_key = "prt_volume_order"
     pattern = LAYER_PREFIX + "{layer}"
     object_types = ("LIGHT_PROBE",)
-
-    def __init__(self):
-        self._memo = {}  # image session_uid -> (signature, arrays)
+    NOUN, VERB = "probe atlas", "is"
+    FOLDER = FOLDER                     # the module's folder name
+    # self._memo: image session_uid -> (signature, arrays)
 
     # ---- layout
     def names(self, order: int, order_in: int | None = None) -> list[str]:
@@ -187,22 +175,6 @@ class VolumeWriter:
     def owns_name(self, name: str) -> bool:
         return isinstance(name, str) and name.startswith(LAYER_PREFIX)
 
-    def mesh_names(self, mesh) -> list[str]:
-        return []  # never on meshes
-
-    def modifier(self, obj):
-        return None
-
-    def storage_mesh(self, obj):
-        return None  # no mesh holds a volume (the shared preview code asks every writer)
-
-    def sync_modifier(self, obj, extra=None) -> bool:
-        return False
-
-    # ---- one object
-    def metadata(self, obj) -> dict | None:
-        return metadata.read(obj, self.kind)
-
     def image(self, obj):
         """The atlas image ``obj`` points at (owned or not), or None."""
         img = obj.get(IMAGE_PROP) if hasattr(obj, "get") else None
@@ -210,30 +182,7 @@ class VolumeWriter:
 
         return img if isinstance(img, bpy.types.Image) else None
 
-    def storage(self, obj) -> Storage | None:
-        if getattr(obj, "type", None) not in self.object_types:
-            return None
-        img = self.image(obj)
-        if img is None:
-            return None
-        where = "packed" if img.packed_file is not None else "file"
-        return Storage(where, img, owner.owns(obj, img, self.kind))
-
-    def is_baked(self, obj) -> bool:
-        st = self.storage(obj)
-        return st is not None and st.owned and self.metadata(obj) is not None
-
-    def order(self, obj) -> int | None:
-        meta = self.metadata(obj)
-        return int(meta["order"]) if meta and meta.get("order") else None
-
-    def not_owned_reason(self, obj) -> str | None:
-        st = self.storage(obj)
-        if st is None or st.owned:
-            return None
-        name = owner.owner_name(st.holder, self.kind)
-        whose = f"'{name}'" if name and name != obj.name else "another object"
-        return f"its probe atlas is the bake of {whose} (a copy): bake it to give it its own"
+    holder = image
 
     def stale_reason(self, obj, meta=None, depsgraph=None, topology=None, positions=None) -> str | None:
         """Why the volume bake no longer fits the object, or None (also when not baked)."""
@@ -242,13 +191,11 @@ class VolumeWriter:
         meta = self.metadata(obj) if meta is None else meta
         if meta is None:
             return None
-        st = self.storage(obj)
-        if st is None:
-            return "the baked probe atlas image is missing"
-        if not st.owned:
-            return self.not_owned_reason(obj)
-        img = st.holder
-        if img.packed_file is None and not os.path.isfile(_abspath(img)):
+        problem = self.ownership_problem(obj)
+        if problem:
+            return problem
+        img = self.holder(obj)
+        if img.packed_file is None and not os.path.isfile(abspath(img)):
             return f"the probe atlas file is missing: {img.filepath}"
         try:
             now = volume_object.signature(obj)
@@ -292,23 +239,8 @@ class VolumeWriter:
         self._memo.clear()
 
     # ---- writing and clearing
-    @staticmethod
-    def file_problem(obj_name: str) -> str | None:
-        """Why file storage for volume ``obj_name`` could not write its atlas next to the .blend
-        (or ``None``): asked before the bake, so an unwritable folder never costs the bake."""
-        import bpy
-
-        from ...core import fileio
-
-        if not bpy.data.filepath:
-            return ("Save the .blend file first: the probe atlas is written next to it "
-                    "(or choose Storage ▸ Packed)")
-        path = bpy.path.abspath(f"//{FOLDER}/{safe_name(obj_name)}.exr")
-        folder = os.path.dirname(path)
-        problem = fileio.folder_problem(folder)
-        if problem is None and os.path.isdir(folder):
-            problem = fileio.writable_dir_problem(path)
-        return f"cannot write the probe atlas {path}: {problem}" if problem else None
+    def file_target(self, obj_name: str) -> tuple[str, str | None]:
+        return f"//{FOLDER}", f"//{FOLDER}/{safe_name(obj_name)}.exr"
 
     def write(self, obj, inp, arrays, entry: dict, storage: str = "packed") -> str:
         """Store a volume result's arrays on volume object ``obj`` with metadata ``entry``.
@@ -333,7 +265,7 @@ class VolumeWriter:
         file_px = np.ascontiguousarray(img_px[::-1])  # EXR: top row first
         header = {SIDECAR_PROP: side_json}
         name = f"PRT Volume {obj.name}"
-        rel = f"//{FOLDER}/{safe_name(obj.name)}.exr"
+        rel = self.file_target(obj.name)[1]
         tmpdir = None
         if storage == "file":
             if not bpy.data.filepath:
@@ -419,12 +351,6 @@ class VolumeWriter:
             del obj[self.order_key]
             changed = True
         return changed
-
-
-def _abspath(img) -> str:
-    import bpy
-
-    return bpy.path.abspath(img.filepath, library=img.library)
 
 
 def image_sidecar(img) -> dict | None:
