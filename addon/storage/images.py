@@ -11,6 +11,7 @@ messages), ``FOLDER`` and implements :meth:`ImageWriter.holder`.
 """
 from __future__ import annotations
 
+import abc
 import os
 import re
 
@@ -38,7 +39,7 @@ def abspath(img) -> str:
     return bpy.path.abspath(img.filepath, library=img.library)
 
 
-class ImageWriter:
+class ImageWriter(abc.ABC):
     """Base of the image-backed product writers (see the module docstring)."""
 
     kind: str = ""
@@ -66,9 +67,9 @@ class ImageWriter:
     def metadata(self, obj) -> dict | None:
         return metadata.read(obj, self.kind)
 
+    @abc.abstractmethod
     def holder(self, obj):
         """The image ``obj`` points at that carries the owner tag (owned or not), or None."""
-        raise NotImplementedError(f"{type(self).__name__} must define holder()")
 
     def storage(self, obj) -> Storage | None:
         if getattr(obj, "type", None) not in self.object_types:
