@@ -13,20 +13,21 @@ import argparse
 import contextlib
 import errno
 import os
+import shutil
 import signal
 import sys
-import threading
 import time
 
 import bpy
 
-from . import engines, extract, runner, texel_cli, volume_cli
 from ..core import fileio
+from ..core.log import Log
+from . import engines, extract, products, signals
+from .preview import objects as preview_objects
 
 PROG = "blender -c prt_bake"
 EXIT_OK, EXIT_FAIL, EXIT_USAGE, EXIT_CANCELLED = 0, 1, 2, 130
 EXIT_TERMINATED = 143  # 128 + SIGTERM
-MODES = ("unshadowed", "shadowed", "interreflected")
 EEVEE_IDS = engines.EEVEE_ENGINES  # 5.x, 4.2–4.5
 
 _handles = []
@@ -51,41 +52,35 @@ class _HelpExit(Exception):
         self.status = status
 
 
-class _Interrupted(Exception):
-    def __init__(self, signum):
-        self.signum = signum
+_Interrupted = signals.Interrupted   # SIGINT / SIGTERM during the run (addon/signals.py)
 
 
-class _Signals:
-    """SIGINT and SIGTERM become a flag for the whole command (main thread only; elsewhere a
-    no-op): checked between steps, so an interrupt at any moment — opening the file, extracting,
-    building the BVH, tracing, rendering, saving — ends the run with nothing written."""
+def _Signals():
+    """SIGINT and SIGTERM become a flag for the whole command: checked between steps, so an
+    interrupt at any moment — opening the file, extracting, building the BVH, tracing,
+    rendering, saving — ends the run with nothing written."""
+    return signals.SignalGuard((signal.SIGINT, signal.SIGTERM))
 
-    def __init__(self):
-        self.signum = None
-        self._prev = {}
 
-    def _handler(self, signum, frame):
-        if self.signum is None:
-            self.signum = signum
+def _stages() -> list:
+    """The products' command-line stages (``BlenderProduct.cli``), in registry order. A stage
+    may define ``add_arguments(parser)``, ``check(args) -> usage problem``, ``problem(args) ->
+    settings problem`` (both before the file opens), ``prepare(args, context) -> plan``,
+    ``excluded(plan)``, ``TARGET`` + ``make_runner(args, context, receivers, settings)`` (it
+    makes the surface bake for ``--target TARGET``), ``settings(args, scene, product)`` +
+    ``describe(settings)`` (the surface bake's settings: the default product's stage),
+    ``after_bake(plan, context, job, run, info)`` and ``after_preview(plan, context, log,
+    clear_preview)`` (further bakes and previews; they return the object names written)."""
+    return [p for p in products.PRODUCTS.values() if p.cli is not None]
 
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                try:
-                    self._prev[sig] = signal.signal(sig, self._handler)
-                except (ValueError, OSError):
-                    pass
-        return self
 
-    def __exit__(self, *exc):
-        for sig, prev in self._prev.items():
-            signal.signal(sig, prev)
-        return False
+def _hook(product, name):
+    return getattr(product.cli, name, None)
 
-    def check(self):
-        if self.signum is not None:
-            raise _Interrupted(self.signum)
+
+def _targets() -> dict:
+    """``{--target value: product}``: which stage makes the surface bake."""
+    return {p.cli.TARGET: p for p in _stages() if getattr(p.cli, "TARGET", None)}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -96,44 +91,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--objects", metavar="A,B", default=None,
                    help="comma-separated receiver object names (default: the file's selected "
                         "meshes, else every mesh that renders)")
-    p.add_argument("--order", type=int, default=None, help="SH order 1..8 (default: the scene's, 3)")
-    p.add_argument("--samples", type=int, default=None, help="rays per vertex (default: the scene's)")
-    p.add_argument("--bounces", type=int, default=None,
-                   help="interreflection bounces (implies --mode interreflected when > 0)")
-    p.add_argument("--mode", choices=MODES, default=None, help="transfer mode (default: the scene's)")
-    p.add_argument("--sampling", choices=("cosine", "uniform"), default=None)
-    p.add_argument("--seed", type=int, default=None, help="sample pattern seed")
-    p.add_argument("--ldprt", type=int, default=0, metavar="K",
-                   help="also fit K LDPRT lobes (1..4; zonal harmonics whose axes follow deformation) to the "
-                        "baked transfer; with --preview the objects get the LDPRT preview (default 0: off)")
+    targets = list(_targets())
+    p.add_argument("--target", choices=targets, default=targets[0],
+                   help=f"where the surface bake goes: {' or '.join(targets)} (default {targets[0]}; "
+                        "image: float images over a UV map)")
     p.add_argument("--preview", action="store_true",
                    help="set up the EEVEE PRT preview on the baked objects with the file's world lighting")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--output", metavar="OUT.blend", default=None,
-                       help="save the baked file here (one of --output / --in-place is required)")
+                       help="save the baked file here (the input file is left untouched)")
     where.add_argument("--in-place", action="store_true",
-                       help="overwrite SCENE.blend (the previous file is kept as SCENE.blend1 when "
-                            "Blender's Save Versions is at least 1, as Blender's own save does)")
+                       help="overwrite the input .blend (the previous version is kept as NAME.blend1)")
     p.add_argument("--render", metavar="PNG", default=None,
                    help="render the preview with EEVEE from the scene camera to exactly this PNG "
                         "(implies --preview; the file's render settings are left as they were)")
-    volume_cli.add_arguments(p)
-    texel_cli.add_arguments(p)
+    for product in _stages():
+        add = _hook(product, "add_arguments")
+        if add is not None:
+            add(p)
     return p
-
-
-def _settings_problem(args, mode) -> str:
-    """Why the transfer settings given on the command line are invalid ('' when they are not):
-    the core's own checks (``BakeSettings.validate``) on the values given, the rest defaulted."""
-    from ..core import transfer
-
-    given = {k: v for k, v in (("order", args.order), ("samples", args.samples), ("bounces", args.bounces),
-                                ("seed", args.seed), ("sampling", args.sampling)) if v is not None}
-    try:
-        transfer.BakeSettings(mode=mode, **given).validate()
-    except ValueError as ex:
-        return str(ex)
-    return ""
 
 
 def _err(msg):
@@ -190,23 +166,13 @@ def _bake(argv, stop, temps) -> int:
         if problem:
             _err(f"cannot write the render to {png}: {problem}")
             return EXIT_USAGE
-    mode = args.mode
-    if mode is None and args.bounces:
-        mode = "interreflected"
-    if args.bounces and mode != "interreflected":
-        _err(f"--bounces {args.bounces} needs --mode interreflected")
-        return EXIT_USAGE
-    if args.ldprt and not 1 <= args.ldprt <= 4:
-        _err(f"--ldprt must be 0 (off) or 1..4 lobes, got {args.ldprt}")
-        return EXIT_USAGE
-    problem = _settings_problem(args, mode)
-    if problem:  # the core's own check, before the file opens; exit 1 as every core ValueError
-        _err(problem)
-        return EXIT_FAIL
-    problem = texel_cli.check(args)
-    if problem:
-        _err(problem)
-        return EXIT_USAGE
+    for kind in ("check", "problem"):   # usage problems (exit 2), then the core's own checks (exit 1)
+        for product in _stages():
+            hook = _hook(product, kind)
+            problem = hook(args) if hook is not None else ""
+            if problem:
+                _err(problem)
+                return EXIT_USAGE if kind == "check" else EXIT_FAIL
     stop.check()
     try:
         bpy.ops.wm.open_mainfile(filepath=path)
@@ -223,11 +189,16 @@ def _bake(argv, stop, temps) -> int:
         except RuntimeError as ex:
             _err(f"cannot leave {context.mode} mode: {ex}")
             return EXIT_FAIL
-    try:
-        vplan = volume_cli.prepare(args, context)  # --volume / --probe-lit checked before any bake
+    plans = {}
+    try:   # every stage's options checked against the open file before any bake
+        for product in _stages():
+            prepare = _hook(product, "prepare")
+            plans[product.kind] = prepare(args, context) if prepare is not None else None
     except ValueError as ex:
         _err(str(ex))
         return EXIT_FAIL
+    excluded = {o for product in _stages() if _hook(product, "excluded") is not None
+                for o in product.cli.excluded(plans[product.kind])}
     receivers = None
     if args.objects is not None:
         receivers = [n.strip() for n in args.objects.split(",") if n.strip()]
@@ -238,21 +209,16 @@ def _bake(argv, stop, temps) -> int:
         sel = [o.name for o in context.view_layer.objects
                if o.type == "MESH" and o.select_get() and o.visible_get()]
         if not sel:
-            receivers = [o.name for o in extract_visible(context.view_layer) if o not in vplan.probe_lit]
+            receivers = [o.name for o in extract_visible(context.view_layer) if o not in excluded]
             _info("nothing selected in the file: baking every mesh that renders")
-    settings = runner.settings_from_scene(scene, order=args.order, samples=args.samples,
-                                          bounces=args.bounces, mode=mode, sampling=args.sampling,
-                                          seed=args.seed)
-    if mode == "interreflected" and settings["bounces"] == 0 and args.bounces is None:
-        settings["bounces"] = 1
-    _info(f"baking {os.path.basename(path)}: order {settings['order']}, {settings['samples']} samples, "
-          f"mode {settings['mode']}, bounces {settings['bounces']}"
-          + (f", {args.ldprt} LDPRT lobe(s)" if args.ldprt else ""))
+    base = products.get(products.DEFAULT_KIND)        # the surface bake's settings are its
+    settings = base.cli.settings(args, scene, base)
+    surface = _targets()[args.target]
+    more = "".join(product.cli.describe(args) for product in _stages()
+                   if product is not base and _hook(product, "describe") is not None)
+    _info(f"baking {os.path.basename(path)}: {base.cli.describe(settings)}{more}")
     try:
-        if args.target == "image":
-            job = texel_cli.make_runner(args, context, receivers, settings)
-        else:
-            job = runner.BakeRunner(context, receivers=receivers, settings=settings, ldprt_lobes=args.ldprt)
+        job = surface.cli.make_runner(args, context, receivers, settings)
     except ValueError as ex:
         _err(str(ex))
         return EXIT_FAIL
@@ -276,13 +242,15 @@ def _bake(argv, stop, temps) -> int:
     _info(f"baked {len(written)} object(s): {', '.join(written)}")
     stop.check()
     extra = []  # further objects the saved file must list (volume, probe-lit objects)
-    if vplan.volume is not None:
+    for product in _stages():
+        after = _hook(product, "after_bake")
+        if after is None:
+            continue
         try:
-            extra += volume_cli.bake(vplan, context, job, lambda r: _run(r, stop), _info)
+            extra += after(plans[product.kind], context, job, lambda r: _run(r, stop), _info)
         except ValueError as ex:
             _err(str(ex))
             return EXIT_FAIL
-        _info(f"baked volume {vplan.volume.name}")
         stop.check()
     if args.preview or args.render:
         try:
@@ -293,16 +261,17 @@ def _bake(argv, stop, temps) -> int:
             return EXIT_FAIL
         _info("preview set up")
     stop.check()
-    if vplan.probe_lit:
-        from ..core.log import Log
-
-        vlog = Log()
+    for product in _stages():
+        after = _hook(product, "after_preview")
+        if after is None:
+            continue
+        log = Log()
         try:
-            extra += volume_cli.preview(vplan, context, vlog)
+            extra += after(plans[product.kind], context, log, preview_objects.remove)
         except ValueError as ex:
-            _err(f"probe-lit set-up failed: {ex}")
+            _err(str(ex))
             return EXIT_FAIL
-        for _level, msg in vlog.messages():
+        for _level, msg in log.messages():
             _info(msg)
     stop.check()
     png_tmp = None
@@ -437,8 +406,6 @@ def _keep_previous_version(path):
     try:
         os.link(path, backup)  # the old file's data stays as the backup: no copy, atomic
     except OSError:
-        import shutil
-
         shutil.copy2(path, backup)
 
 
@@ -457,8 +424,6 @@ def _kept_selection(view_layer):
 
 
 def extract_visible(view_layer):
-    from . import extract
-
     return extract.candidate_objects(view_layer)
 
 

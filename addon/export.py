@@ -1,4 +1,10 @@
-"""Export baked PRT for engines: per-object ``.npz`` + a JSON sidecar, and glTF.
+"""Export baked PRT for engines: the shared pieces (no product is named here).
+
+:func:`export_products` runs every registered product's :class:`Exporter` (the products'
+own exports live in ``addon/products/<kind>/export.py``); :func:`export_gltf` is Blender's
+glTF exporter with the options PRT attributes need; :func:`lighting_section` is the scene
+lighting every sidecar carries; :func:`without_prt_layers` keeps the add-on's attributes out of
+Blender's own exporters. The transfer export's files (:mod:`addon.products.sh_transfer.export`):
 
 Files for an export named ``<stem>`` (see ``docs/preview.md``):
 
@@ -25,7 +31,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import os
 import re
 
@@ -33,7 +38,10 @@ import bpy
 import numpy as np
 
 from ..core import fileio  # every file is written beside its target and renamed when complete
-from ..core import sh
+from . import lighting
+from .preview.materials import original_materials
+from .storage import helpers, mesh_attributes
+from .storage.writer import stores_baked
 
 FORMAT_NAME = "prt-baker-export"
 FORMAT_VERSION = 1
@@ -56,51 +64,6 @@ def safe_name(name: str) -> str:
 def _stem(filepath: str) -> str:
     root, ext = os.path.splitext(filepath)
     return root if ext.lower() in (".json", ".npz", ".gltf", ".glb") else filepath
-
-
-def object_arrays(obj, depsgraph, writer=None) -> dict:
-    """Evaluated geometry + the product's array of a baked object (object space)."""
-    if writer is None:
-        writer = _transfer_writer()
-    meta = writer.metadata(obj) or {}
-    order = meta.get("order") or obj.get(writer.order_key)
-    ev = obj.evaluated_get(depsgraph)
-    mesh = ev.to_mesh()
-    try:
-        try:
-            transfer = writer.read_mesh(mesh, int(order) if order else None)
-            src = mesh
-        except ValueError:
-            src, transfer = None, None
-        if transfer is None:                          # modifiers dropped them: use the storage mesh
-            src = writer.storage_mesh(obj)
-            if src is None:
-                raise ValueError(f"object {obj.name!r} has no PRT bake")
-            transfer = writer.read(obj)
-        v = len(src.vertices)
-        pos = np.empty(v * 3, dtype=np.float32)
-        src.attributes["position"].data.foreach_get("vector", pos)
-        nrm = np.empty(v * 3, dtype=np.float32)
-        src.vertex_normals.foreach_get("vector", nrm)
-        tris = np.empty(len(src.loop_triangles) * 3, dtype=np.int32)
-        src.loop_triangles.foreach_get("vertices", tris)
-    finally:
-        ev.to_mesh_clear()
-    return {
-        "positions": pos.reshape(v, 3),
-        "normals": nrm.reshape(v, 3),
-        "faces": tris.reshape(-1, 3),
-        "transfer": np.ascontiguousarray(transfer, dtype=np.float32),
-        "order": int(sh.order_from_num_coeffs(transfer.shape[1])),
-        "matrix_world": np.array(obj.matrix_world, dtype=np.float64),
-        "meta": meta,
-    }
-
-
-def _transfer_writer():
-    from . import products
-
-    return products.get("sh_transfer").writer
 
 
 @contextlib.contextmanager
@@ -126,18 +89,12 @@ def _selection(context, objects):
         view_layer.objects.active = active
 
 
-def gltf_attribute_names(order: int, writer=None) -> list[str]:
-    return [n.upper() for n in (writer or _transfer_writer()).names(order)]
-
-
 def export_gltf(context, objects, path: str, fmt: str = "GLTF_SEPARATE", materials: str = "EXPORT",
                 tangents: bool = False, vertex_colors: bool = True):
     """Blender's glTF exporter with the options PRT attributes need (``tangents``: also
     TANGENT, which LDPRT's tangent-space axes need). ``vertex_colors``: the artist's render
     colour attribute is ``COLOR_0`` (never the ``_prt_*`` ones; glTF numbers colours, so only
     that one is written)."""
-    from .preview.materials import original_materials
-
     opts = dict(GLTF_OPTIONS)
     if not vertex_colors:
         opts.update(export_vertex_color="NONE", export_active_vertex_color_when_no_material=False)
@@ -155,106 +112,11 @@ def export_gltf(context, objects, path: str, fmt: str = "GLTF_SEPARATE", materia
 def lighting_section(scene) -> dict | None:
     """The scene's stored SH lighting as every sidecar writes it (world frame, order 8, RGB
     radiance), or None when there is none."""
-    from . import lighting
-
     L = lighting.stored(scene)
     if L is None:
         return None
     return {"frame": "world", "order": lighting.MAX_ORDER, "channels": "rgb",
             "source": scene.prt_light.source, "coefficients": np.round(L, 9).tolist()}
-
-
-def export(context, objects, filepath: str, *, npz: bool = True, gltf: bool = True,
-           gltf_format: str = "GLTF_SEPARATE", include_lighting: bool = True, log=None,
-           vertex_colors: bool = True, **_ignored) -> dict:
-    """Write the transfer export for ``objects`` (baked meshes; their LDPRT lobes as a section).
-    Returns the sidecar dict (with paths). Options of other products' exports are ignored."""
-    from . import products
-
-    writer = products.get(EXPORTERS["sh_transfer"].kind).writer
-    objects = [o for o in objects if products.is_baked(o, writer.kind)]
-    if not objects:
-        raise ValueError("none of the objects has a PRT bake")
-    stem = _stem(bpy.path.abspath(filepath))
-    os.makedirs(os.path.dirname(stem) or ".", exist_ok=True)
-    depsgraph = context.evaluated_depsgraph_get()
-    entries, orders, used = [], set(), set()
-    for obj in objects:
-        data = object_arrays(obj, depsgraph, writer)
-        orders.add(data["order"])
-        entry = {
-            "name": obj.name,
-            "order": data["order"],
-            "vertex_count": int(data["positions"].shape[0]),
-            "triangle_count": int(data["faces"].shape[0]),
-            "matrix_world": data["matrix_world"].tolist(),
-            "attributes": writer.names(data["order"]),
-            "gltf_attributes": gltf_attribute_names(data["order"], writer),
-            "bake": data["meta"],
-        }
-        if npz:
-            base = safe_name(obj.name)
-            name, i = base, 1
-            while name in used:
-                i += 1
-                name = f"{base}_{i}"
-            used.add(name)
-            path = f"{stem}.{name}.npz"
-            with fileio.atomic_path(path) as tmp:
-                np.savez_compressed(tmp, positions=data["positions"], normals=data["normals"],
-                                    faces=data["faces"], transfer=data["transfer"],
-                                    order=np.int32(data["order"]), matrix_world=data["matrix_world"])
-            entry["npz"] = os.path.basename(path)
-        entries.append(entry)
-    sidecar = {
-        "format": FORMAT_NAME,
-        "format_version": FORMAT_VERSION,
-        "generator": f"PRT Baker (Blender {bpy.app.version_string})",
-        "documentation": DOCUMENTATION,
-        "convention": sh.convention(),
-        "order": orders.pop() if len(orders) == 1 else sorted(orders),
-        "frame": "object",
-        "frame_note": FRAME_NOTE,
-        "shading": "exit_radiance[v, c] = sum_i light[i, c] * transfer[v, i, c] (albedo/pi folded in)",
-        "packing": {
-            "npz": "transfer (V, n^2, 3) float32: [vertex, coefficient l*l+l+m, channel rgb]",
-            "attributes": "POINT FLOAT_COLOR _prt_t{c}_{k}: coefficients 4k..4k+3 of channel c "
-                          "(x,y,z,w = r,g,b,a), zero padded",
-            "gltf": "VEC4 FLOAT vertex attributes _PRT_T{C}_{K} (same layout; names upper-cased)",
-        },
-        "objects": entries,
-    }
-    from . import export_ldprt
-
-    ldprt_section = export_ldprt.add_to_export(context, objects, entries, stem, npz, log)
-    if ldprt_section is not None:
-        sidecar["ldprt"] = ldprt_section
-    section = lighting_section(context.scene) if include_lighting else None
-    if section is not None:
-        sidecar["lighting"] = section
-    if gltf:
-        ext = ".glb" if gltf_format == "GLB" else ".gltf"
-        path = export_gltf(context, objects, stem + ext, gltf_format, tangents=ldprt_section is not None,
-                           vertex_colors=vertex_colors)
-        opts = dict(GLTF_OPTIONS, export_tangents=ldprt_section is not None)
-        if not vertex_colors:
-            opts.update(export_vertex_color="NONE", export_active_vertex_color_when_no_material=False)
-        sidecar["gltf"] = {"file": os.path.basename(path), "format": gltf_format,
-                           "frame_note": GLTF_FRAME_NOTE,
-                           "options": opts,
-                           "vertex_colors": ("COLOR_0 is the mesh's own render colour attribute (when it has "
-                                             "one); the _PRT_* attributes are never COLOR_n") if vertex_colors
-                           else "no COLOR_n (vertex colours were not exported)",
-                           "note": "_PRT_RADIANCE, when present, is the CPU preview's relit colour"}
-    with fileio.atomic_write(stem + ".json", "w", encoding="utf-8") as fh:
-        json.dump(sidecar, fh, indent=1)
-    sidecar["paths"] = {"json": stem + ".json",
-                        "npz": [os.path.join(os.path.dirname(stem), e["npz"]) for e in entries if "npz" in e],
-                        "gltf": (os.path.join(os.path.dirname(stem), sidecar["gltf"]["file"])
-                                 if gltf else None)}
-    if log is not None:
-        log.info(f"Exported {len(entries)} object(s) to {stem}.json")
-    return sidecar
 
 
 # ---------------------------------------------------------------- Blender's own exporters
@@ -276,8 +138,6 @@ def without_prt_layers(objects):
     the objects' meshes are set aside and removed, and the bake's copy modifiers (helper
     storage, which add them to the evaluated mesh) are switched off; everything is put back
     afterwards, also when the export fails. Yields the number of layers set aside."""
-    from .storage import helpers, mesh_attributes
-
     meshes, stash, mods = {}, [], []
     for obj in objects:
         if getattr(obj, "type", None) != "MESH" or obj.data is None or obj.data.library is not None:
@@ -318,45 +178,35 @@ def without_prt_layers(objects):
 
 @dataclasses.dataclass(frozen=True)
 class Exporter:
-    """A product's export: its kind, the arrays written per object (:func:`object_arrays`
-    for vertex products) and the whole export (:func:`export`)."""
+    """A product's export: its kind, the arrays written per object (``arrays(obj, depsgraph)``)
+    and the whole export (``export(context, objects, filepath, log=..., **options)``, taking
+    the options it knows). ``section_of``: the kind whose export carries this product as a
+    section instead (LDPRT inside the transfer's sidecar), written by ``add_section(context,
+    objects, entries, stem, npz, log) -> section | None``; ``gltf_tangents``: a glTF that carries
+    the section needs TANGENT."""
 
     kind: str
     arrays: object
-    export: object
+    export: object = None
+    section_of: str | None = None
+    add_section: object = None
+    gltf_tangents: bool = False
 
 
-EXPORTERS = {"sh_transfer": Exporter("sh_transfer", object_arrays, export)}
-
-from . import volume_export  # noqa: E402  (probe volumes: npz + EXR atlas + sidecar)
-
-EXPORTERS["volume_sh"] = volume_export.exporter()
-
-from . import export_ldprt  # noqa: E402  (ldprt: npz + sidecar section + glTF tangents)
-
-EXPORTERS["ldprt"] = export_ldprt.exporter()
-
-from . import texel_export  # noqa: E402  (sh_transfer_texel: EXR images + sidecar)
-
-EXPORTERS["sh_transfer_texel"] = texel_export.exporter()
-
-
-# LDPRT lobes travel inside the transfer export (a sidecar section and glTF tangents).
-_SECTION_OF = {"ldprt": "sh_transfer"}
-
-
-def export_products(context, objects, filepath: str, log=None, **options) -> dict:
+def export_products(context, objects, filepath: str, products, log=None, **options) -> dict:
     """Every product's export for the ``objects`` that carry it, side by side next to
     ``filepath``: ``{kind: sidecar}`` (``STEM.json`` transfer + LDPRT, ``STEM.volumes.json``
-    probe volumes, ``STEM.texels.json`` texel images). ``options`` go to every exporter, each
+    probe volumes, ``STEM.texels.json`` texel images). ``products``: the registry's products
+    (:data:`addon.products.PRODUCTS` values), in order. ``options`` go to every exporter, each
     taking the ones it knows. ``ValueError`` when none of the objects is baked."""
-    from . import products
-
+    products = list(products)
     done = {}
-    for kind, exporter in EXPORTERS.items():
-        if kind in _SECTION_OF or not any(products.is_baked(o, kind) for o in objects):
+    for p in products:
+        if p.exporter.section_of is not None or not any(stores_baked(p.writer, o) for o in objects):
             continue
-        done[kind] = exporter.export(context, objects, filepath, log=log, **options)
+        sections = [q.exporter for q in products if q.exporter.section_of == p.kind]
+        extra = {"sections": sections} if sections else {}
+        done[p.kind] = p.exporter.export(context, objects, filepath, log=log, **extra, **options)
     if not done:
         raise ValueError("none of the objects has a PRT bake")
     return done

@@ -19,11 +19,14 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 import time
 from dataclasses import dataclass, field
 
+import bpy
 import numpy as np
 
+from ..core import meshprep, transfer
 from ..core.color import srgb_to_linear
 from . import nodes
 from .storage import helpers, mesh_attributes
@@ -61,8 +64,6 @@ class ObjectInput:
         return self.faces[:, [0, 2, 1]] if self.flip_winding else self.faces
 
     def mesh_input(self):
-        from ..core import transfer
-
         return transfer.MeshInput(name=self.name, positions=self.positions, faces=self.world_faces,
                                   normals=self.normals, albedo=self.albedo, role=self.role)
 
@@ -77,8 +78,6 @@ def test_pause(phase: str):
     for item in spec.split(","):
         name, _, secs = item.partition("=")
         if name.strip() == phase:
-            import sys
-
             print(f"prt_bake: test pause: {phase}", file=sys.stderr, flush=True)
             time.sleep(float(secs or 0))
 
@@ -205,24 +204,6 @@ def resolve_roles(view_layer, receivers=None, visible_set=None):
         if role is not None:
             result.append((obj, role))
     return result
-
-
-def has_receivers(view_layer) -> bool:
-    """Cheap (panel polls): selected visible meshes first, then explicit Receiver roles."""
-    vis = None
-    for obj in view_layer.objects.selected:
-        if obj.type == "MESH" and getattr(getattr(obj, "prt", None), "role", "AUTO") in ("AUTO", "RECEIVER") \
-                and _viewport_visible(obj, view_layer) and not obj.hide_render and _own_geometry_renders(obj):
-            vis = render_visible_set(view_layer) if vis is None else vis
-            if obj.as_pointer() in vis:
-                return True
-    for obj in view_layer.objects:
-        if obj.type == "MESH" and getattr(getattr(obj, "prt", None), "role", "AUTO") == "RECEIVER" \
-                and not obj.hide_render and _own_geometry_renders(obj):
-            vis = render_visible_set(view_layer) if vis is None else vis
-            if obj.as_pointer() in vis:
-                return True
-    return False
 
 
 @contextlib.contextmanager
@@ -422,8 +403,6 @@ def extract_object(obj, depsgraph, role: str, log=None, need_albedo=True) -> Obj
 
 def inside_out(positions, faces) -> bool:
     """A closed, consistently wound mesh whose faces all face inwards: the core's own test."""
-    from ..core import meshprep
-
     return meshprep.is_inside_out(positions, faces)
 
 
@@ -470,8 +449,6 @@ def plan(view_layer, receivers=None, visible_set=None):
 
 def _evaluated(view_layer):
     """The view layer's evaluated depsgraph (evaluated now: call again after changes)."""
-    import bpy
-
     ctx = bpy.context
     if getattr(ctx, "view_layer", None) == view_layer:
         return ctx.evaluated_depsgraph_get()
@@ -495,8 +472,6 @@ def _extract_or_skip(obj, role, depsgraph, log, need_albedo, interreflected):
                     "bake them)") from None
             raise
         if log is not None:
-            import sys
-
             log.warning(f"Skipped occluder {obj.name!r}: {sys.exc_info()[1]}")
         return None
     for note in ray_visibility_notes(obj, role, interreflected):
@@ -687,8 +662,6 @@ _LINEAR_HINTS = ("linear", "non-color", "acescg", "aces2065", "xyz", "raw", "dat
 
 
 def bpy_version():
-    import bpy
-
     return tuple(bpy.app.version)
 
 

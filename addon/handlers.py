@@ -39,8 +39,14 @@ import bpy
 import numpy as np
 from bpy.app.handlers import persistent
 
+from . import lighting, products, runner, scene_state
+from .preview import materials, sh_image
+from .preview import objects as preview
+from .products import GROUPS
+from .storage import mesh_attributes, metadata, owner
+
 _busy = False
-_light_sigs: dict = {}     # scene key -> lighting signature last derived
+_light_sigs = lighting.DERIVED   # scene key -> lighting signature last derived
 _world_sigs: dict = {}     # scene key -> digest of the lighting last pushed to world-frame groups
 _object_sigs: dict = {}    # (scene key, object name) -> signature last written (per-object previews)
 _checked: dict = {}        # (scene key, object name) -> bookkeeping signature last checked
@@ -121,8 +127,6 @@ def _classify(depsgraph):
 
 
 def _sync(scene, depsgraph, force, frame, updates, result):
-    from . import lighting
-
     stats["calls"] += 1
     if not scene.prt_preview.enabled and not force:
         return
@@ -169,8 +173,6 @@ def _sync(scene, depsgraph, force, frame, updates, result):
 
 
 def _apply_world(L_world, force, result):
-    from .preview import GROUPS
-
     for group in GROUPS.values():
         fn = getattr(group, "apply_world", None) if getattr(group, "world_frame", False) else None
         if fn is None:
@@ -184,8 +186,6 @@ def _apply_world(L_world, force, result):
 
 
 def _bookkeeping_sig(obj):
-    from .storage import metadata
-
     pv = obj.prt_preview
     data = obj.data
     return (metadata.signature(obj), pv.product, pv.order, pv.method,
@@ -195,8 +195,6 @@ def _bookkeeping_sig(obj):
 
 def _per_object(obj) -> bool:
     """Whether ``obj``'s preview needs writes of its own (rotation, lighting)."""
-    from .preview import GROUPS
-
     pv = obj.prt_preview
     group = GROUPS.get(pv.product)
     return pv.method != "NODES" or not getattr(group, "world_frame", False)
@@ -205,8 +203,6 @@ def _per_object(obj) -> bool:
 def _check(scene, key, obj, result) -> bool:
     """Bookkeeping of one previewed object (bake cleared, re-baked at another order, a copy's
     borrowed materials, an outdated group). Returns True when it still has a preview."""
-    from . import preview
-
     ck = (key, obj.name)
     sig = _bookkeeping_sig(obj)
     if _checked.get(ck) == sig:
@@ -230,8 +226,6 @@ def _check(scene, key, obj, result) -> bool:
 
 def _full_check(scene, key, result):
     """Check every previewed object of ``scene`` and rebuild its index."""
-    from .preview import materials
-
     stats["full_checks"] += 1
     idx = _Index()
     mix = float(scene.prt_preview.mix)
@@ -273,9 +267,6 @@ def _check_touched(scene, key, touched, result):
 
 def _update_object(scene, key, obj, L_world, lsig, depsgraph, force, result):
     """Write one per-object preview (CPU colour, or a group without ``world_frame``)."""
-    from . import preview
-    from .storage import metadata
-
     pv = obj.prt_preview
     if not pv.active:
         return
@@ -301,8 +292,6 @@ def _update_object(scene, key, obj, L_world, lsig, depsgraph, force, result):
 
 
 def _forget_geometry(depsgraph):
-    from .storage import mesh_attributes
-
     if depsgraph is None:
         mesh_attributes.forget_geometry()
         return
@@ -313,8 +302,6 @@ def _forget_geometry(depsgraph):
 
 @persistent
 def on_depsgraph_update(scene, depsgraph=None):
-    from . import scene_state
-
     _forget_geometry(depsgraph)
     if depsgraph is not None and scene is not None:
         scene_state.note_updates(scene, depsgraph)
@@ -332,9 +319,6 @@ def on_frame_change(scene, depsgraph=None):
 
 @persistent
 def on_load(*_args):
-    from . import lighting, preview, products, runner, scene_state
-    from .storage import mesh_attributes
-
     reset()
     runner.forget_finished()
     scene_state.forget()
@@ -347,25 +331,17 @@ def on_load(*_args):
 @persistent
 def on_load_pre(*_args):
     """Session ids are reassigned by a load: stamps of this session stop deciding ownership."""
-    from .storage import owner
-
     owner.new_session()
 
 
 @persistent
 def on_save(*_args):
-    from . import products
-
     products.before_save(bpy.data)
 
 
 @persistent
 def on_undo_redo(*_args):
     """Undo/redo restores older socket values and attributes: forget what was written."""
-    from . import scene_state
-    from .preview import sh_image
-    from .storage import mesh_attributes
-
     reset()
     sh_image.forget()
     scene_state.forget()

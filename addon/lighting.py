@@ -29,8 +29,9 @@ from dataclasses import dataclass, field
 
 import bpy
 import numpy as np
+from mathutils import Euler
 
-from ..core import color, envmap, tolerances
+from ..core import color, envmap, frames, sh_lights, tolerances
 from ..core.log import Log
 from . import nodes
 
@@ -38,6 +39,9 @@ MAX_ORDER = 8
 ENV_MAX_WIDTH = 512          # images are box-filtered (solid-angle exact) to at most this width
 MIN_SUN_HALF_ANGLE = 1e-4    # radians; a sun with angle 0 is treated as this tiny disk
 _ROUND = 7                   # decimals kept in change signatures
+# scene key -> the lighting signature last derived into scene.prt_light (by the surface
+# previews' handler or a probe volume's): neither derives it twice for one signature.
+DERIVED: dict = {}
 
 
 # ---------------------------------------------------------------- property group
@@ -81,8 +85,6 @@ class WorldInfo:
 
 def _mapping_matrix(node, notes) -> np.ndarray:
     """3×3 ``M`` with lookup = ``M d`` for a Mapping node."""
-    from mathutils import Euler
-
     def val(name, default):
         sock = node.inputs.get(name)
         if sock is None:
@@ -117,8 +119,6 @@ def _mapping_matrix(node, notes) -> np.ndarray:
 def _orthonormal(M, notes, what) -> np.ndarray:
     """Closest orthogonal matrix (keeps a mirror, :func:`core.frames.world_rotation`); warns
     when ``M`` is not a similarity."""
-    from ..core import frames
-
     sv = np.linalg.svd(M, compute_uv=False)
     if sv.max() - sv.min() > tolerances.SIMILARITY_SPREAD * sv.max():
         notes.append(("WARNING", f"{what}: non-uniform scale distorts the environment; "
@@ -313,8 +313,6 @@ def sun_entries(scene, depsgraph=None, notes=None) -> list:
 
 
 def sun_coefficients(entries, order: int = MAX_ORDER) -> np.ndarray:
-    from ..core import sh_lights
-
     L = np.zeros((order * order, 3))
     for direction, half, rgb in entries:
         # normalize="exit": facing albedo-1 surface exits `color`, i.e. irradiance π·color.
@@ -349,8 +347,6 @@ def compute(scene, depsgraph=None, order: int = MAX_ORDER, force_project: bool =
     Returns ``(coeffs, source_text, notes)``; ``notes`` is ``[(level, message)]``.
     Only re-projects the environment image when it is not cached or ``force_project``.
     """
-    from ..core import frames
-
     s = scene.prt_light
     notes, parts = [], []
     L = np.zeros((order * order, 3))
@@ -366,8 +362,6 @@ def compute(scene, depsgraph=None, order: int = MAX_ORDER, force_project: bool =
             rot = "" if np.allclose(winfo.mapping, np.eye(3), atol=1e-9) else ", rotated"
             parts.append(f"{image.name} ×{winfo.strength:g}{rot}")
         elif winfo.kind == "color":
-            from ..core import sh_lights
-
             rgb = np.array(winfo.color, dtype=np.float64) * winfo.strength
             L += sh_lights.constant(order, rgb)
             parts.append("constant colour ({:.3g}, {:.3g}, {:.3g})".format(*rgb))

@@ -19,9 +19,12 @@ CLI, scripts: ``runner.run_blocking()`` under its SIGINT guard). Results are wri
 """
 from __future__ import annotations
 
+import sys
 import time
 
 import bpy
+
+from .signals import SigintGuard
 
 TIMER_STEP = 0.1     # seconds between TIMER events
 BUDGET = 0.1         # seconds of work per TIMER event
@@ -86,11 +89,7 @@ class StepsRunner:
 
     def run_blocking(self, stream=None, interval=1.0) -> bool:
         """Blocking driver: run to the end, printing the status every ``interval`` s. Returns
-        False if cancelled (Ctrl-C, turned into a flag by ``runner.SigintGuard``)."""
-        import sys
-
-        from .runner import SigintGuard  # runner imports this module
-
+        False if cancelled (Ctrl-C, turned into a flag by :class:`.signals.SigintGuard`)."""
         stream = sys.stderr if stream is None else stream
         last = 0.0
         with SigintGuard() as guard:
@@ -109,11 +108,18 @@ class StepsRunner:
         return True
 
 
+def report_log(op, log):
+    """Replay a :class:`core.log.Log` into an operator's reports (the one replay: every
+    operator calls it, through ``operators.common.report_log``)."""
+    for level, msg in log.messages():
+        op.report({level}, msg)
+
+
 class BakeModalMixin:
     """Modal (UI) and blocking drivers for an operator; see the module docstring."""
 
     # the methods a driver calls on the operator (tests drive them on a stand-in object)
-    DRIVER_METHODS = ("modal", "cancel", "_finish", "_report_log", "_set_progress", "_end_modal",
+    DRIVER_METHODS = ("modal", "cancel", "_finish", "_set_progress", "_end_modal",
                       "make_runner", "finish")
 
     def __init_subclass__(cls, **kw):
@@ -147,10 +153,6 @@ class BakeModalMixin:
             self.report({"WARNING"}, CANCELLED_MESSAGE)
             return {"CANCELLED"}
         return self._finish(context)
-
-    def _report_log(self, log):
-        for level, msg in log.messages():
-            self.report({level}, msg)
 
     def _finish(self, context):
         if context.mode != "OBJECT":

@@ -13,6 +13,7 @@ import bpy
 
 from ..core import transfer
 from . import settings_props
+from . import products
 
 ROLE_ITEMS = (
     ("AUTO", "Auto", "Receiver when selected at bake time, otherwise reflector (casts shadows and bounces light)"),
@@ -24,8 +25,6 @@ ROLE_ITEMS = (
 
 
 def _status(self):
-    from . import products
-
     return products.status(self.id_data)
 
 

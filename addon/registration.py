@@ -1,17 +1,23 @@
-"""Registers every class of the add-on, in one place and one order."""
+"""Registers every class of the add-on, in one place and one order: the shared modules, then
+each product's own (its registry entry's ``modules``: property groups, handlers), in registry
+order. Unregistered in reverse."""
 from .. import operators, panels
-from . import cli, handlers, lighting, preferences, preview, props, volume_props
-from .preview import probe_lit
+from . import cli, handlers, lighting, preferences, products, props
+from .preview import objects as preview
 
-# Modules with register()/unregister(), registered in this order, unregistered reversed.
-_modules = (preferences, props, volume_props, lighting, preview, operators, panels, cli, handlers, probe_lit)
+# Shared modules with register()/unregister(), registered in this order.
+_shared = (preferences, props, lighting, preview, operators, panels, cli, handlers)
+
+
+def _modules() -> tuple:
+    return _shared + tuple(m for p in products.PRODUCTS.values() for m in p.modules)
 
 
 def register():
-    for mod in _modules:
+    for mod in _modules():
         mod.register()
 
 
 def unregister():
-    for mod in reversed(_modules):
+    for mod in reversed(_modules()):
         mod.unregister()

@@ -1,11 +1,11 @@
 """One bake runner, two drivers (the ``bl_pkg`` pattern).
 
-:class:`BakeRunner` gathers the inputs (:mod:`.extract`), builds the product's core job
-(``core.transfer.TransferBake`` for ``sh_transfer``, through :mod:`.products`) from settings
-validated by the product's settings dataclass, owns the job's ``steps()`` generator and, only
-after the whole bake succeeded, hands the result to the product's writer
-(:func:`addon.products.write_result`). It never touches Blender data before
-:meth:`BakeRunner.finish`.
+:class:`BakeRunner` bakes one product (a :class:`addon.products.base.BlenderProduct`, given by
+the caller: this module knows no product): it gathers the inputs (:mod:`.extract`), builds the
+product's core job (``product.make_job``) from settings validated by the product's settings
+dataclass, owns the job's ``steps()`` generator and, only after the whole bake succeeded, hands
+the result to the product's writer (:func:`write_result`). It never touches Blender data before
+:meth:`BakeRunner.finish`. Product runners subclass it (``addon/products/<kind>/runner.py``).
 
 Drivers (:mod:`.modal`, the ``bl_pkg`` pattern):
 
@@ -17,17 +17,20 @@ Drivers (:mod:`.modal`, the ``bl_pkg`` pattern):
 """
 from __future__ import annotations
 
-import signal
-import threading
 import time
 
 import bpy
 
+from .. import ADDON_ID
+from ..core import frames
 from ..core.jobs import Progress
-from . import extract, products, settings_props
+from ..core.log import Log
+from . import extract, settings_props
 from .modal import StepsRunner
+from .storage import metadata
 
-def settings_from_scene(scene, kind: str = products.DEFAULT_KIND, **overrides) -> dict:
+
+def settings_from_scene(scene, product, **overrides) -> dict:
     """Bake settings (core spelling) from ``scene.prt``, with keyword overrides (None = keep).
 
     The scene's Bounces field only applies in Interreflected mode (the panel greys it out
@@ -35,14 +38,13 @@ def settings_from_scene(scene, kind: str = products.DEFAULT_KIND, **overrides) -
     one mode ↔ bounces rule). Values that do not validate are returned as given, for
     :class:`BakeRunner` to report.
     """
-    fields = products.get(kind).core.FIELDS
-    s = settings_props.values(scene.prt, fields)
+    s = settings_props.values(scene.prt, product.fields)
     given = {k: v for k, v in overrides.items() if v is not None}
     if given.get("mode", s["mode"]) != "interreflected":
         s.pop("bounces", None)
     s.update(given)
     try:
-        valid = products.get(kind).settings_type(**s).validate()
+        valid = product.settings_type(**s).validate()
     except (TypeError, ValueError):
         return {"bounces": None, **s}
     return {k: getattr(valid, k) for k in s} | {"bounces": valid.bounces, "mode": valid.mode}
@@ -50,8 +52,6 @@ def settings_from_scene(scene, kind: str = products.DEFAULT_KIND, **overrides) -
 
 def _workers() -> int:
     try:
-        from .. import ADDON_ID
-
         return int(bpy.context.preferences.addons[ADDON_ID].preferences.workers)
     except (KeyError, AttributeError):
         return 0
@@ -60,7 +60,6 @@ def _workers() -> int:
 # Progress-bar shares of the set-up: extraction fills [0, EXTRACT_SHARE], the scene preparation
 # and BVH build end at SETUP_SHARE, the core's passes fill the rest.
 EXTRACT_SHARE, SETUP_SHARE = 0.03, 0.05
-LDPRT_SHARE = 0.05   # the LDPRT fit after the transfer (when asked for) fills the last 5 %
 
 
 def job_steps(job, end: float = 1.0, stop_before_done: bool = False):
@@ -88,19 +87,21 @@ class _NotStarted:
 
 
 class BakeRunner(StepsRunner):
-    """One bake of product ``kind`` from scene to storage. Construction raises ``ValueError``
-    on bad input (settings, named receivers)."""
+    """One bake of ``product`` from scene to storage. Construction raises ``ValueError``
+    on bad input (settings, named receivers).
 
-    def __init__(self, context, receivers=None, settings: dict | None = None, log=None,
-                 kind: str = products.DEFAULT_KIND, ldprt_lobes: int = 0):
-        from ..core.log import Log
+    Subclasses add what follows the traced job (:meth:`_post_steps`) and what a finished bake
+    writes (:meth:`finish`)."""
 
+    def __init__(self, context, product, receivers=None, settings: dict | None = None, log=None):
+        kind = product.kind
         self.t0 = time.perf_counter()
         self.log = log if log is not None else Log()
         self.scene = context.scene
         self.view_layer = context.view_layer
-        self.product = products.get(kind)
-        given = dict(settings) if settings is not None else settings_from_scene(self.scene, kind)
+        self.product = product
+        self.kind, self.writer = product.kind, product.writer   # what is baked, where it goes
+        given = dict(settings) if settings is not None else settings_from_scene(self.scene, product)
         fields = {f.name for f in self.product.core.FIELDS}
         unknown = sorted(set(given) - fields)
         if unknown:
@@ -108,16 +109,7 @@ class BakeRunner(StepsRunner):
         # cheap checks (the one validate()) before the (possibly slow) extraction
         core_settings = self.product.settings_type(**{"workers": _workers(), **given}).validate()
         self.settings = {name: getattr(core_settings, name) for name in sorted(fields)}
-        # LDPRT lobes fitted to the fresh transfer before anything is written (0 = off)
-        self.ldprt_settings = None
-        self.fit_job = None
-        if ldprt_lobes:
-            from . import ldprt
-
-            self.ldprt_settings = ldprt.check_lobes(ldprt_lobes)
-            if int(self.settings.get("order", 0)) < 2:
-                raise ValueError(f"LDPRT needs a transfer of order >= 2 (order {self.settings.get('order')} "
-                                 "has no direction to fit a lobe axis to): bake order 2 or more")
+        self.core_settings = core_settings
         # Only the cheap checks run here (roles, named receivers: ValueError as before). Reading
         # the meshes and building the BVH (seconds in big scenes) are the generator's first
         # steps, so both drivers show progress and can cancel from the first moment.
@@ -125,7 +117,7 @@ class BakeRunner(StepsRunner):
         self.receivers = [o.name for o, r in self._pairs if r == "receiver"]
         self.inputs = []
         self.bake = _NotStarted()  # the core job, once the scene is extracted
-        self._steps = self._all_steps(core_settings)
+        self._steps = self._all_steps(core_settings)   # a generator: nothing runs before step()
         self.progress = None
         self.done = False
         self.cancelled = False
@@ -149,26 +141,23 @@ class BakeRunner(StepsRunner):
         finally:
             gather.close()
         yield Progress(EXTRACT_SHARE, "prepare", 0, 0.0)
-        self.bake = self.product.make_job([i.mesh_input() for i in self.inputs], core_settings, self.log)
-        end = 1.0 - (LDPRT_SHARE if self.ldprt_settings is not None else 0.0)
-        # with LDPRT the fit follows: the transfer's "done" is not the end
-        yield from job_steps(self.bake, end, stop_before_done=self.ldprt_settings is not None)
+        self.bake = self.make_job()
+        end = 1.0 - self.post_share()
+        # with a post-pass the job's "done" is not the end
+        yield from job_steps(self.bake, end, stop_before_done=end < 1.0)
         yield from self._post_steps(end)
 
-    def _post_steps(self, end):
-        """What follows the traced transfer: the LDPRT fit (when asked for)."""
-        if self.ldprt_settings is None or self.bake.result is None:
-            return
-        from . import ldprt
+    def make_job(self):
+        """The core job over the extracted inputs (the product's ``make_job``)."""
+        return self.product.make_job([i.mesh_input() for i in self.inputs], self.core_settings, self.log)
 
-        self.ldprt_fits = ldprt.bake_fit_inputs(self.inputs, self.bake.result)
-        self.fit_job, fit = ldprt.fit_steps(self.ldprt_fits, self.ldprt_settings)
-        try:
-            for p in fit:
-                stage = "done" if p.stage == "done" else "ldprt fit"
-                yield p._replace(fraction=end + (1.0 - end) * p.fraction, stage=stage, rays_per_s=0.0)
-        finally:
-            fit.close()
+    def post_share(self) -> float:
+        """The progress share of what follows the traced job (0: nothing follows)."""
+        return 0.0
+
+    def _post_steps(self, end):
+        """What follows the traced job (nothing here; e.g. the LDPRT fit)."""
+        return iter(())
 
     # ---- a redo that reuses the rays
     def trace_key(self) -> tuple:
@@ -179,7 +168,7 @@ class BakeRunner(StepsRunner):
             data = getattr(obj, "data", None)
             verts = len(data.vertices) if getattr(obj, "type", None) == "MESH" and data is not None else -1
             objs.append((obj.name, role, verts, tuple(round(v, 6) for row in obj.matrix_world for v in row)))
-        return (self.product.kind, tuple(sorted((k, repr(v)) for k, v in self.settings.items()
+        return (self.kind, tuple(sorted((k, repr(v)) for k, v in self.settings.items()
                                                 if k != "workers")), tuple(objs))
 
     def reuse_trace(self, prev) -> None:
@@ -194,7 +183,7 @@ class BakeRunner(StepsRunner):
         def steps():
             yield Progress(SETUP_SHARE, "reusing the previous bake's rays", 0, 0.0)
             yield from self._post_steps(SETUP_SHARE)
-            if self.ldprt_settings is None:
+            if self.post_share() == 0.0:
                 yield Progress(1.0, "done", 0, 0.0)
 
         self._steps.close()
@@ -207,8 +196,6 @@ class BakeRunner(StepsRunner):
             return
         self.cancelled = True
         self.bake.cancel()
-        if self.fit_job is not None:
-            self.fit_job.cancel()
         self._steps.close()  # shuts the core's worker pool down
 
     # ---- results
@@ -216,34 +203,8 @@ class BakeRunner(StepsRunner):
         """Write every receiver's result (call once, after the bake completed)."""
         if not self.done or self.bake.result is None:
             raise RuntimeError("the bake has not completed")
-        if self.ldprt_settings is None:
-            self.written = products.write_result(self.product, self.inputs, self.bake.result, self.settings, self.log)
-            self._drop_outdated_ldprt()
-            return self.written
-        from . import ldprt
-
-        if self.fit_job is None or self.fit_job.result is None:
-            raise RuntimeError("the LDPRT fit has not completed")
-        # UV maps and tangent frames first: a failure there writes nothing at all
-        prepared = ldprt.prepare(self.ldprt_fits, self.log)
-        self.written = products.write_result(self.product, self.inputs, self.bake.result, self.settings, self.log)
-        ldprt.commit([p for p in prepared if p.obj.name in self.written], self.fit_job.result,
-                     self.ldprt_settings, self.log)
+        self.written = write_result(self.product, self.inputs, self.bake.result, self.settings, self.log)
         return self.written
-
-
-    def _drop_outdated_ldprt(self):
-        """A transfer baked again without LDPRT: the objects' old lobes fit the previous
-        transfer, so they go (the preview falls back to the transfer)."""
-        if self.product.kind != "sh_transfer":
-            return
-        ldprt = products.PRODUCTS.get("ldprt")
-        for name in self.written:
-            obj = bpy.data.objects.get(name)
-            if obj is not None and ldprt is not None and ldprt.writer.metadata(obj) is not None:
-                ldprt.writer.clear(obj)
-                self.log.info(f"{name}: its LDPRT lobes were fitted to the previous transfer and were "
-                              "removed (Fit LDPRT Lobes fits the new one)")
 
 
 # The last finished bake of this session, kept for an Adjust Last Operation redo with the same
@@ -274,35 +235,53 @@ def forget_finished():
     _last.clear()
 
 
-class SigintGuard:
-    """Turn Ctrl-C into a flag checked between chunks (main thread only; else a no-op)."""
-
-    def __init__(self):
-        self.interrupted = False
-        self._prev = None
-
-    def _handler(self, signum, frame):
-        self.interrupted = True
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            try:
-                self._prev = signal.signal(signal.SIGINT, self._handler)
-            except (ValueError, OSError):
-                self._prev = None
-        return self
-
-    def __exit__(self, *exc):
-        if self._prev is not None:
-            signal.signal(signal.SIGINT, self._prev)
-        return False
-
-
-def settings_problem(scene, kind: str = products.DEFAULT_KIND) -> str:
+def settings_problem(scene, product) -> str:
     """What the product's ``validate()`` says about the scene's settings ('' when they are
     fine); the panels show it under the fields."""
     try:
-        products.get(kind).settings_type(**settings_from_scene(scene, kind)).validate()
+        product.settings_type(**settings_from_scene(scene, product)).validate()
     except (TypeError, ValueError) as ex:
         return str(ex)
     return ""
+
+
+# ---------------------------------------------------------------- writing a result
+def write_result(product, inputs, result, settings: dict, log) -> list[str]:
+    """Store each receiver's arrays (object space) + metadata with ``product``'s writer.
+    Returns the object names written.
+
+    Every object is checked before the first write (a vanished or edited object is skipped
+    with a warning)."""
+    plan = []
+    writer = product.writer
+    arrays = result.array(writer.array)
+    for inp in inputs:
+        if inp.role != "receiver":
+            continue
+        obj = bpy.data.objects.get(inp.name)
+        if obj is None or obj.type != "MESH":
+            log.warning(f"Object {inp.name!r} was removed during the bake; skipped")
+            continue
+        a = arrays.get(inp.name)
+        if a is None:
+            log.warning(f"No {writer.array} computed for {inp.name!r}")
+            continue
+        if a.shape[0] != inp.vertex_count:
+            raise ValueError(f"{inp.name!r}: {writer.array} has {a.shape[0]} rows for "
+                             f"{inp.vertex_count} vertices")
+        if inp.store_on_mesh and len(obj.data.vertices) != inp.vertex_count:
+            log.warning(f"Object {inp.name!r} changed during the bake; skipped (bake it again)")
+            continue
+        plan.append((obj, inp, a))
+    written = []
+    for obj, inp, a in plan:
+        if writer.metadata(obj) is not None:
+            reason = writer.stale_reason(obj, topology=inp.topology_hash)
+            if reason:
+                log.info(f"Object {obj.name!r}: the previous bake was stale ({reason}); replaced")
+        R = frames.world_rotation(inp.matrix_world)
+        local = product.core.to_object_space({writer.array: a}, R)[writer.array]
+        writer.write(obj, inp, local, product.entry(inp, result, settings))
+        written.append(obj.name)
+    metadata.changed()
+    return written

@@ -16,6 +16,11 @@ Memory only (never saved); keys are the scenes' and objects' session ids.
 """
 from __future__ import annotations
 
+import bpy
+
+from . import products
+from .storage import metadata
+
 _bakes: dict = {}   # scene key -> {object session_uid: frozenset(kinds)} of the objects with a bake
 stats = {"scans": 0}
 
@@ -25,20 +30,20 @@ def _key(scene):
 
 
 def _kinds(obj) -> frozenset:
-    from . import products
-    from .storage import metadata
-
     if not metadata.has_any(obj):
         return frozenset()
     return frozenset(products.baked_kinds(obj))
 
 
+_seen = [metadata.generation()]   # the metadata generation the memo was built at
+
+
 def _entry(scene) -> dict:
+    if _seen[0] != metadata.generation():     # bakes were written or cleared since
+        forget()
     key = _key(scene)
     entry = _bakes.get(key)
     if entry is None:
-        from .storage import metadata
-
         stats["scans"] += 1
         entry = {}
         for obj in scene.objects:
@@ -78,8 +83,6 @@ def has_preview(scene) -> bool:
 
 def note_updates(scene, depsgraph):
     """Keep ``scene``'s entry up to date from ``depsgraph.updates`` (O(updates))."""
-    import bpy
-
     key = _key(scene)
     entry = _bakes.get(key)
     for other in [k for k in _bakes if k != key]:
@@ -103,3 +106,4 @@ def note_updates(scene, depsgraph):
 def forget():
     """Drop every entry (after bake writes and clears, loads, undo and redo)."""
     _bakes.clear()
+    _seen[0] = metadata.generation()

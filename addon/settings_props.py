@@ -19,15 +19,25 @@ def enum_id(value: str) -> str:
     return str(value).upper()
 
 
-def prop(field):
-    """The ``bpy.props`` definition of one field."""
+def field(fields, name: str):
+    """The ``Field`` called ``name`` of a settings table."""
+    for f in fields:
+        if f.name == name:
+            return f
+    raise KeyError(f"no setting {name!r} in the table")
+
+
+def prop(field, **overrides):
+    """The ``bpy.props`` definition of one field; ``overrides`` replace the generated keywords
+    (an operator's own label, or ``min=0`` where a bad value must reach ``validate()`` and be
+    reported instead of clamped); an override of None drops that keyword."""
     kw = {"name": field.label, "description": _tooltip(field.description)}
     default = field.effective_ui_default
     if field.choices:
         items = tuple((enum_id(v), label, _tooltip(desc)) for v, label, desc in field.choices)
-        return bpy.props.EnumProperty(items=items, default=enum_id(default), **kw)
+        return bpy.props.EnumProperty(items=items, **_merged({"default": enum_id(default), **kw}, overrides))
     if field.type is bool:
-        return bpy.props.BoolProperty(default=bool(default), **kw)
+        return bpy.props.BoolProperty(**_merged({"default": bool(default), **kw}, overrides))
     limits = {}
     if field.minimum is not None:
         limits["min"] = field.minimum
@@ -36,10 +46,16 @@ def prop(field):
     if field.soft_maximum is not None:
         limits["soft_max"] = field.soft_maximum
     if field.type is int:
-        return bpy.props.IntProperty(default=int(default or 0), **{k: int(v) for k, v in limits.items()}, **kw)
+        limits = {k: int(v) for k, v in limits.items()}
+        return bpy.props.IntProperty(**_merged({"default": int(default or 0), **limits, **kw}, overrides))
     if field.type is float:
-        return bpy.props.FloatProperty(default=float(default or 0.0), **limits, **kw)
-    return bpy.props.StringProperty(default=str(default or ""), **kw)
+        return bpy.props.FloatProperty(**_merged({"default": float(default or 0.0), **limits, **kw}, overrides))
+    return bpy.props.StringProperty(**_merged({"default": str(default or ""), **kw}, overrides))
+
+
+def _merged(kw: dict, overrides: dict) -> dict:
+    out = {**kw, **overrides}
+    return {k: v for k, v in out.items() if v is not None}
 
 
 def annotations(fields) -> dict:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import logging
 
-LEVELS = ("INFO", "WARNING", "ERROR")
 _logger = logging.getLogger("prt_baker.core")
 
 
@@ -20,7 +19,7 @@ class Log:
 
     def _add(self, level: str, msg: str):
         self._records.append((level, msg))
-        _logger.log(getattr(logging, level if level != "WARNING" else "WARNING"), msg)
+        _logger.log(getattr(logging, level), msg)
 
     def info(self, msg: str):
         self._add("INFO", msg)

@@ -1,7 +1,9 @@
 """Where a product's sample points come from: :class:`SamplePoints`.
 
 A product integrates over "points with normals", not over vertices: vertices of the scene's
-meshes today (:func:`vertex_points`), texels of a UV layout and grid points of a volume next.
+meshes (:func:`vertex_points`) or texels of a UV layout (:func:`make_points` with domain
+``"texel"``, from ``core.texels``); a volume's grid points have no normals and stay in
+``core.volume.Grid``.
 Every estimator reads only these arrays (``P`` points)::
 
     positions  (P, 3) float64  world frame of the bake

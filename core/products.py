@@ -1,7 +1,7 @@
 """The product registry: every kind of bake result the project makes, keyed by kind.
 
-A product is one core module (today :mod:`core.transfer`; LDPRT, probe volumes and texel
-images next) that defines, and documents in its docstring:
+A product is one core module (:mod:`core.transfer`, :mod:`core.ldprt`, :mod:`core.volume`,
+:mod:`core.texel`) that defines, and documents in its docstring:
 
 - ``KIND`` (registry key), ``LABEL``, ``DOMAIN`` (``"vertex"`` | ``"texel"`` | ``"grid"``);
 - ``ARRAYS``: ``{array name: (shape, dtype, frame)}`` of each result target, and

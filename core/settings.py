@@ -67,10 +67,6 @@ def defaults(fields: Iterable[Field]) -> dict:
     return {f.name: f.default for f in fields}
 
 
-def field_map(fields: Iterable[Field]) -> dict[str, Field]:
-    return {f.name: f for f in fields}
-
-
 def check_ranges(obj, fields: Iterable[Field]) -> None:
     """Type, choice and range checks of every field of ``obj`` (None = derived, skipped)."""
     import numbers

@@ -79,7 +79,6 @@ METADATA_KEYS = ("transfer", "order", "coefficients", "resolution", "supersample
                  "overlap", "image_convention", "coverage_codes", "targets", "high_to_low", "tangent_space",
                  "ldprt", "source", "timings")
 
-OVERLAP_POLICIES = ("error", "first")
 FIELDS = (
     Field("resolution", int, 1024, "Resolution", "image width in texels (and height unless --height is given)",
           minimum=1, maximum=texels.MAX_RESOLUTION, soft_maximum=4096),

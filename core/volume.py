@@ -267,11 +267,6 @@ class Grid:
         return (np.asarray(points, dtype=np.float64) - self.lo) / self.spacing
 
 
-def grid_points(bounds, resolution) -> np.ndarray:
-    """``(NX·NY·NZ, 3)`` float64 probe positions, x slowest (C order of ``[i, j, k]``)."""
-    return Grid.from_bounds(bounds, resolution).points().reshape(-1, 3)
-
-
 # ------------------------------------------------------------------------------- ray sets
 def sphere_directions(samples: int, ray_set: str = "fibonacci") -> np.ndarray:
     """``(S, 3)`` float64 unit directions evenly covering the sphere (weight 4π/S each).

@@ -1,7 +1,7 @@
 """``prt.bake_texels``: bake SH transfer into float images over a UV layout (``sh_transfer_texel``).
 
 Thin, like ``prt.bake_transfer``: :class:`addon.modal.BakeModalMixin` drives
-:class:`addon.texel_runner.TexelRunner` (modal with a progress bar and Esc in the UI, blocking
+:class:`addon.products.sh_transfer_texel.runner.TexelRunner` (modal with a progress bar and Esc in the UI, blocking
 in background/CLI or as ``execute``); the images are written by :meth:`finish` only after the
 whole bake succeeded, in one undo step. Transfer settings (order, samples, mode) are the
 scene's (``scene.prt``); the texel options are the operator's.
@@ -10,9 +10,15 @@ import time
 
 import bpy
 
-from ..addon import modal, texel_runner
+from ..addon import modal, settings_props
+from ..addon.products.sh_transfer_texel import runner as texel_runner
+from ..core import ldprt as core_ldprt
 from ..core import texel as core_texel
 from . import common
+
+
+def _field(name):
+    return settings_props.field(core_texel.FIELDS, name)
 
 
 class PRT_OT_bake_texels(modal.BakeModalMixin, bpy.types.Operator):
@@ -27,17 +33,17 @@ class PRT_OT_bake_texels(modal.BakeModalMixin, bpy.types.Operator):
         description="Comma-separated receiver names (empty: selected meshes and Receiver roles)")
     uv_map: bpy.props.StringProperty(
         name="UV Map", default="", description="UV map to bake into (empty: each object's render-active one)")
-    resolution: bpy.props.IntProperty(
-        name="Resolution", default=1024, min=0, soft_min=16, soft_max=4096,   # 0 is an error, not clamped
-        description="Image width and height in texels")
-    margin: bpy.props.IntProperty(
-        name="Margin", default=16, min=0, max=256, soft_max=64,
-        description="Texels around each UV chart filled from the nearest baked texel (Extend)")
-    supersample: bpy.props.IntProperty(
-        name="Samples per Texel", default=1, min=1, max=8,
-        description="An s × s grid of sample positions per texel, averaged")
-    ldprt_lobes: bpy.props.IntProperty(
-        name="LDPRT Lobes", default=0, min=0, soft_max=4,
+    # Defaults and limits are core.texel.FIELDS' (settings_props.prop), with the operator's own
+    # labels. Resolution and lobes keep no hard limit (min 0, no max): an out-of-range value is
+    # an error the core reports, not a silent clamp.
+    resolution: settings_props.prop(_field("resolution"), name="Resolution", min=0, max=None, soft_min=16,
+                                    description="Image width and height in texels")
+    margin: settings_props.prop(_field("margin"), name="Margin",
+                                description="Texels around each UV chart filled from the nearest baked texel (Extend)")
+    supersample: settings_props.prop(_field("supersample"), name="Samples per Texel",
+                                     description="An s × s grid of sample positions per texel, averaged")
+    ldprt_lobes: settings_props.prop(
+        _field("ldprt"), name="LDPRT Lobes", max=None, soft_max=core_ldprt.MAX_LOBES,
         description="Also bake LDPRT maps: per lobe a tangent-space axis normal map and ZH coefficient images "
                     "(a relightable normal map + AO); 0 = off")
     selected_to_active: bpy.props.BoolProperty(
@@ -93,7 +99,7 @@ class PRT_OT_bake_texels(modal.BakeModalMixin, bpy.types.Operator):
 
     def finish(self, context, r):
         written = r.finish()
-        self._report_log(r.log)
+        common.report_log(self, r.log)
         if not written:
             self.report({"ERROR"}, "PRT texel bake finished but no object could be written")
             return {"CANCELLED"}

@@ -1,6 +1,6 @@
 """``prt.bake_transfer``: bake SH transfer for the receivers of the view layer.
 
-Thin: :class:`addon.modal.BakeModalMixin` drives :class:`addon.runner.BakeRunner` (modal with
+Thin: :class:`addon.modal.BakeModalMixin` drives :class:`addon.products.ldprt.runner.TransferRunner` (modal with
 a progress bar and Esc in the UI, blocking in background/CLI or as ``execute``); this operator
 only makes the runner and writes its result. Data is written only after the whole bake
 succeeded, in one undo step.
@@ -11,6 +11,8 @@ import time
 import bpy
 
 from ..addon import modal, runner
+from ..core import ldprt as core_ldprt
+from ..addon.products.ldprt.runner import TransferRunner
 from . import common
 
 
@@ -25,7 +27,7 @@ class PRT_OT_bake_transfer(modal.BakeModalMixin, bpy.types.Operator):
         name="Objects", default="", options={"SKIP_SAVE"},
         description="Comma-separated receiver names (empty: selected meshes and Receiver roles)")
     ldprt_lobes: bpy.props.IntProperty(
-        name="LDPRT Lobes", default=0, soft_min=0, soft_max=4,   # no hard limits: 5 is an error, not 4
+        name="LDPRT Lobes", default=0, soft_min=0, soft_max=core_ldprt.MAX_LOBES,   # no hard limits: 5 is an error
         description="Also fit this many LDPRT lobes (zonal harmonics whose axes follow deformation) "
                     "to the fresh transfer; 0 = off")
 
@@ -46,7 +48,7 @@ class PRT_OT_bake_transfer(modal.BakeModalMixin, bpy.types.Operator):
         return names or None
 
     def make_runner(self, context):
-        r = runner.BakeRunner(context, receivers=self._receivers(), ldprt_lobes=self.ldprt_lobes)
+        r = TransferRunner(context, receivers=self._receivers(), ldprt_lobes=self.ldprt_lobes)
         # Adjust Last Operation re-runs the operator on the state before it (undo + execute): a
         # field that does not change the traced transfer (LDPRT Lobes) must not trace it again.
         prev = runner.last_finished(r.trace_key()) if getattr(self.options, "is_repeat", False) else None
@@ -58,7 +60,7 @@ class PRT_OT_bake_transfer(modal.BakeModalMixin, bpy.types.Operator):
 
     def finish(self, context, r):
         written = r.finish()
-        self._report_log(r.log)
+        common.report_log(self, r.log)
         if not written:
             self.report({"ERROR"}, "PRT bake finished but no object could be written")
             return {"CANCELLED"}

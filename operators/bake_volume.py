@@ -9,7 +9,8 @@ import time
 
 import bpy
 
-from ..addon import modal, volume_object, volume_runner
+from ..addon import modal
+from ..addon.products.volume_sh import object as volume_object, runner as volume_runner
 from . import common
 
 
@@ -50,7 +51,7 @@ class PRT_OT_bake_volume(modal.BakeModalMixin, bpy.types.Operator):
 
     def finish(self, context, r):
         written = r.finish()
-        self._report_log(r.log)
+        common.report_log(self, r.log)
         res = r.bake.result
         dt = time.perf_counter() - r.t0
         m = res.metadata

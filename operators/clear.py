@@ -3,7 +3,8 @@ modifiers), every product, only what each object owns (a copy's or linked duplic
 never touches the original's data)."""
 import bpy
 
-from ..addon import preview, products
+from ..addon.preview import objects as preview
+from ..addon import products
 from . import common
 
 

@@ -46,7 +46,4 @@ def summarize(names, limit: int = 4) -> str:
     return ", ".join(names[:limit]) + f" and {len(names) - limit} more"
 
 
-def report_log(op, log):
-    """Replay a :class:`core.log.Log` into the operator's reports."""
-    for level, msg in log.messages():
-        op.report({level}, msg)
+report_log = modal.report_log   # the one log replay (addon/modal.py)

@@ -60,7 +60,7 @@ class PRT_OT_export_bake(bpy.types.Operator, ExportHelper):
             return {'CANCELLED'}
         log = Log()
         try:
-            done = export.export_products(context, objs, self.filepath, npz=self.write_npz,
+            done = export.export_products(context, objs, self.filepath, products.PRODUCTS.values(), npz=self.write_npz,
                                           gltf=self.write_gltf, gltf_format=self.gltf_format,
                                           include_lighting=self.include_lighting, log=log,
                                           vertex_colors=self.vertex_colors)
@@ -97,8 +97,6 @@ class PRT_OT_export_without_prt(bpy.types.Operator, ExportHelper):
         return super().check(context)
 
     def execute(self, context):
-        import os
-
         objs = [o for o in context.scene.objects if not self.use_selection or o.select_get()]
         path = bpy.path.ensure_ext(self.filepath, {"FBX": ".fbx", "GLB": ".glb"}.get(self.file_format, ".gltf"))
         os.makedirs(os.path.dirname(os.path.abspath(path)) or ".", exist_ok=True)

@@ -8,9 +8,12 @@ import time
 
 import bpy
 
-from ..addon import ldprt, modal, products, scene_state
+from ..addon.products.ldprt import fit as ldprt
+from ..addon import modal, products, scene_state
 from ..core import ldprt as core_ldprt
 from . import common
+from ..addon import handlers
+from ..addon.preview import objects as preview
 
 
 class PRT_OT_fit_ldprt(modal.BakeModalMixin, bpy.types.Operator):
@@ -51,10 +54,8 @@ class PRT_OT_fit_ldprt(modal.BakeModalMixin, bpy.types.Operator):
         return ldprt.FitRunner(self._targets(context), self.lobes)
 
     def finish(self, context, r):
-        from ..addon import handlers, preview
-
         written = r.finish()
-        self._report_log(r.log)
+        common.report_log(self, r.log)
         if not written:
             self.report({"ERROR"}, "The LDPRT fit finished but no object could be written")
             return {"CANCELLED"}

@@ -2,16 +2,13 @@
 probe volume in EEVEE (work in ``addon/preview/probe_lit.py``)."""
 import bpy
 
-from ..addon import volume_object
-from ..addon.preview import probe_lit
-from ..addon.volume_props import PROBE_MODE_ITEMS
+from ..addon.products.volume_sh import object as volume_object
+from ..addon.preview import objects as preview_objects
+from ..addon.products.volume_sh import probe_lit
+from ..addon.products.volume_sh.props import PROBE_MODE_ITEMS
 from ..core.log import Log
 from . import common
-
-
-def _volume_items(self, context):
-    items = [(o.name, o.name, "Light Probe Volume") for o in bpy.data.objects if volume_object.is_volume(o)]
-    return items or [("", "(no Light Probe Volume)", "")]
+from ..addon import products
 
 
 class PRT_OT_setup_probe_lit(bpy.types.Operator):
@@ -54,7 +51,6 @@ class PRT_OT_setup_probe_lit(bpy.types.Operator):
             return vol
         if obj.prt_probe.volume is not None:
             return obj.prt_probe.volume
-        from ..addon import products
 
         baked = [o for o in context.scene.objects if volume_object.is_volume(o)
                  and products.get("volume_sh").writer.is_baked(o)]
@@ -73,7 +69,7 @@ class PRT_OT_setup_probe_lit(bpy.types.Operator):
             self.report({'ERROR'}, str(ex))
             return {'CANCELLED'}
         for o, v in plan:
-            probe_lit.setup(o, context.scene, v, self.mode, log)
+            probe_lit.setup(o, context.scene, v, self.mode, log, clear_preview=preview_objects.remove)
         common.report_log(self, log)
         self.report({'INFO'}, f"Probe-lit preview on {len(plan)} object(s)")
         return {'FINISHED'}

@@ -1,7 +1,8 @@
 """``prt.remove_preview``: restore the original materials of previewed objects."""
 import bpy
 
-from ..addon import handlers, preview, scene_state
+from ..addon import handlers, scene_state
+from ..addon.preview import objects as preview
 from . import common
 
 

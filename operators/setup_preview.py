@@ -1,7 +1,8 @@
 """``prt.setup_preview``: EEVEE preview materials for baked objects (work in ``addon/preview``)."""
 import bpy
 
-from ..addon import engines, handlers, lighting, preview, products
+from ..addon import engines, handlers, lighting, products
+from ..addon.preview import objects as preview
 from ..core.log import Log
 from . import common
 

@@ -46,7 +46,7 @@ def draw_settings(layout, scene):
     sub = col.column()
     sub.active = s.mode == "INTERREFLECTED"
     sub.prop(s, "bounces")
-    problem = runner.settings_problem(scene)
+    problem = runner.settings_problem(scene, products.get("sh_transfer"))
     if problem:
         wrapped_labels(col, problem, icon="ERROR")
     col.prop(s, "sampling")

@@ -2,7 +2,8 @@
 sidebar's PRT tab (the active volume's bake, or the active mesh's probe lighting). Draw only."""
 import bpy
 
-from ..addon import products, volume_object
+from ..addon import products
+from ..addon.products.volume_sh import object as volume_object
 from . import common
 
 

@@ -14,6 +14,7 @@ import numpy as np
 
 from .. import nodes
 from ..storage import mesh_attributes, metadata
+from ...core import relight as core_relight
 
 ATTRIBUTE_BUDGET = 14
 RADIANCE_ATTR = "_prt_radiance"
@@ -124,8 +125,6 @@ def write_radiance(obj, writer, radiance: np.ndarray):
 
 
 def relight(obj, writer, L_obj):
-    from ...core import relight as core_relight
-
     _mesh, t = object_data(obj, writer)
     write_radiance(obj, writer, core_relight.exit_radiance(t, L_obj))
 

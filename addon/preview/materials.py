@@ -21,6 +21,8 @@ import bpy
 
 from .. import nodes
 
+GROUP_NODE = "PRT Preview"     # the group node in a preview material (every product's group)
+
 MIX_NODE = "PRT Mix"
 EMISSION_NODE = "PRT Emission"
 KEY = "prt_preview"

@@ -32,6 +32,7 @@ import functools
 import itertools
 
 import numpy as np
+from ...core import sh
 
 MAX_ORDER = 4   # the shader preview's limit (EEVEE's attribute budget: order 4 = 12 attributes)
 _ZERO = 1e-12
@@ -63,8 +64,6 @@ def mono_values(w: np.ndarray, mons) -> np.ndarray:
 
 
 def _basis(l: int, dirs: np.ndarray) -> np.ndarray:
-    from ...core import sh
-
     return sh.eval_basis(dirs, l + 1)[:, l * l:(l + 1) ** 2]
 
 

@@ -15,6 +15,9 @@ import abc
 import os
 import re
 
+import bpy
+
+from ...core import fileio
 from . import metadata, owner
 
 
@@ -34,8 +37,6 @@ def safe_name(name: str) -> str:
 
 def abspath(img) -> str:
     """The absolute path of an image's file (library-relative paths resolved)."""
-    import bpy
-
     return bpy.path.abspath(img.filepath, library=img.library)
 
 
@@ -107,9 +108,6 @@ class ImageWriter(abc.ABC):
     def file_problem(self, obj_name: str) -> str | None:
         """Why file storage for ``obj_name`` could not write next to the .blend (or ``None``):
         asked before a bake, so an unsaved file or an unwritable folder never costs the bake."""
-        import bpy
-
-        from ...core import fileio
 
         if not bpy.data.filepath:
             return (f"Save the .blend file first: the {self.NOUN} {self.VERB} written next to it "

@@ -37,6 +37,7 @@ import numpy as np
 
 from ...core import packing, sh
 from . import helpers, metadata, owner
+import bpy
 
 ATTR_TYPE = helpers.ATTR_TYPE
 ATTR_DOMAIN = helpers.ATTR_DOMAIN
@@ -67,8 +68,6 @@ def read_positions(mesh) -> np.ndarray:
 
 
 def _view_layer_depsgraph():
-    import bpy
-
     return bpy.context.view_layer.depsgraph
 
 

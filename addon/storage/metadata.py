@@ -87,3 +87,18 @@ def signature(obj) -> str:
     """The raw metadata text: changes whenever any product's entry changes."""
     raw = obj.get(KEY, "") if hasattr(obj, "get") else ""
     return raw if isinstance(raw, str) else ""
+
+
+# Bumped by whoever writes or clears bakes (:func:`addon.runner.write_result`, the registry's
+# ``clear``): memos of "which objects are baked" (:mod:`addon.scene_state`) compare it and start
+# over when it moved, without this layer knowing them.
+_generation = [0]
+
+
+def changed():
+    """Some object's bakes were written or removed."""
+    _generation[0] += 1
+
+
+def generation() -> int:
+    return _generation[0]

@@ -16,6 +16,7 @@ def mods(addon):
 
     base = addon.__name__
     m = {n: importlib.import_module(f"{base}.addon.{n}") for n in ("products", "runner", "extract")}
+    m["runner"] = importlib.import_module(f"{base}.addon.products.ldprt.runner")  # transfer (+ LDPRT)
     m["writer"] = m["products"].get("sh_transfer").writer
     m.update({n: importlib.import_module(f"{base}.core.{n}") for n in ("frames", "transfer")})
     return m
@@ -135,7 +136,7 @@ def test_cancelled_bake_changes_nothing(clean_scene, mods, addon):
     old_meta = plane["prt_bake"]
     settings = runner.settings_from_scene(clean_scene, order=4, samples=32)
     settings["chunk_rays"] = 512  # many chunks
-    job = runner.BakeRunner(bpy.context, settings=settings)
+    job = runner.TransferRunner(bpy.context, settings=settings)
     assert job.step() is not None and not job.done
     job.cancel()
     assert job.step() is None and job.bake.result is None
@@ -152,7 +153,7 @@ def test_blocking_driver_sigint_cancels(clean_scene, mods):
     S.select(plane)
     settings = runner.settings_from_scene(clean_scene, samples=16)
     settings["chunk_rays"] = 256
-    job = runner.BakeRunner(bpy.context, settings=settings)
+    job = runner.TransferRunner(bpy.context, settings=settings)
     step = job.step
 
     def step_then_interrupt():
@@ -198,7 +199,7 @@ def test_albedo_from_material(clean_scene, mods):
     dg = bpy.context.evaluated_depsgraph_get
     from importlib import import_module
 
-    log = import_module(mods["runner"].__name__.rsplit(".", 2)[0] + ".core.log").Log()
+    log = import_module(mods["runner"].__name__.split(".addon.")[0] + ".core.log").Log()
 
     def albedo():
         ev = plane.evaluated_get(dg())

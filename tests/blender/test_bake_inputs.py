@@ -78,13 +78,13 @@ def test_bad_input_keeps_previous_bake(clean_scene, addon):
 def test_absurd_sample_count(clean_scene, addon):
     import importlib
 
-    runner = importlib.import_module(addon.__name__ + ".addon.runner")
+    runner = importlib.import_module(addon.__name__ + ".addon.products.ldprt.runner")
     plane = S.add_grid(subdivisions=2)
     S.select(plane)
     with pytest.raises(ValueError, match="absurd"):
-        runner.BakeRunner(bpy.context, settings=runner.settings_from_scene(clean_scene, samples=10 ** 9))
+        runner.TransferRunner(bpy.context, settings=runner.settings_from_scene(clean_scene, samples=10 ** 9))
     with pytest.raises(ValueError, match="order"):
-        runner.BakeRunner(bpy.context, settings=runner.settings_from_scene(clean_scene, order=12))
+        runner.TransferRunner(bpy.context, settings=runner.settings_from_scene(clean_scene, order=12))
     assert "prt_bake" not in plane
 
 

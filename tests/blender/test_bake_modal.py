@@ -20,7 +20,7 @@ def mods(addon):
     base = addon.__name__
     modal = importlib.import_module(base + ".addon.modal")
     return (importlib.import_module(base + ".operators.bake_transfer"),
-            importlib.import_module(base + ".addon.runner"),
+            importlib.import_module(base + ".addon.products.ldprt.runner"),
             importlib.import_module(base + ".addon.products").get("sh_transfer").writer,
             modal)
 
@@ -30,7 +30,7 @@ def _fake_op(op_cls, runner_mod, modal, context, settings):
     for name in modal.BakeModalMixin.DRIVER_METHODS:
         setattr(fake, name, types.MethodType(getattr(op_cls, name), fake))
     fake.report = lambda level, msg: fake.reports.append((set(level), msg))
-    fake._runner = runner_mod.BakeRunner(context, settings=settings)
+    fake._runner = runner_mod.TransferRunner(context, settings=settings)
     modal._active = fake._runner
     wm = context.window_manager
     fake._timer = wm.event_timer_add(0.1, window=context.window)

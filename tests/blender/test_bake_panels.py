@@ -182,7 +182,7 @@ def test_settings_say_what_is_stored(clean_scene, addon):
     # Interreflected takes one bounce by default (the one rule: core.transfer's validate()).
     clean_scene.prt.mode = "INTERREFLECTED"
     assert clean_scene.prt.bounces == 1
-    assert _mod(addon, "addon.runner").settings_problem(clean_scene) == ""
+    assert _mod(addon, "addon.runner").settings_problem(clean_scene, _mod(addon, "addon.products").get("sh_transfer")) == ""
     props = clean_scene.prt.bl_rna.properties
     assert "shadows" in props["mode"].description.lower() and "hemisphere" in props["sampling"].description
     assert "command line" not in props["mode"].description
@@ -220,7 +220,7 @@ def test_adjust_last_operation_does_not_retrace_for_ldprt_lobes(clean_scene, add
     S.select(plane)
     clean_scene.prt.samples = 4
     assert bpy.ops.prt.bake_transfer() == {"FINISHED"}
-    first = runner.last_finished(runner.BakeRunner(bpy.context).trace_key())
+    first = runner.last_finished(_mod(addon, "addon.products.ldprt.runner").TransferRunner(bpy.context).trace_key())
     assert first is not None
     redo = types.SimpleNamespace(options=types.SimpleNamespace(is_repeat=True), objects="", ldprt_lobes=1,
                                  _receivers=lambda: None)

@@ -17,6 +17,7 @@ import scenes as S
 def mods(addon):
     base = addon.__name__
     m = {n: importlib.import_module(f"{base}.addon.{n}") for n in ("products", "runner", "extract", "modal")}
+    m["runner"] = importlib.import_module(f"{base}.addon.products.ldprt.runner")  # transfer (+ LDPRT)
     m["writer"] = m["products"].get("sh_transfer").writer
     m["op"] = importlib.import_module(f"{base}.operators.bake_transfer")
     m["transfer"] = importlib.import_module(f"{base}.core.transfer")
@@ -52,7 +53,7 @@ def _three_objects():
 def test_set_up_runs_in_steps(clean_scene, mods, counts):
     runner = mods["runner"]
     _three_objects()
-    job = runner.BakeRunner(bpy.context, settings=runner.settings_from_scene(clean_scene, samples=8))
+    job = runner.TransferRunner(bpy.context, settings=runner.settings_from_scene(clean_scene, samples=8))
     assert counts == {"extract": 0, "core": 0}  # construction reads no mesh
     assert job.receivers == ["Plane", "Sphere"] and job.bake.result is None
     stages, fractions = [], []
@@ -61,7 +62,7 @@ def test_set_up_runs_in_steps(clean_scene, mods, counts):
         stages.append(p.stage)
         fractions.append(p.fraction)
         if p.stage.startswith("extract"):
-            assert counts["core"] == 0 and p.fraction <= runner.EXTRACT_SHARE
+            assert counts["core"] == 0 and p.fraction <= runner.runner.EXTRACT_SHARE
     assert stages[0] == "extract 1/4" and counts["extract"] == 3
     assert stages.index("prepare") < stages.index("trace")
     assert stages[-1] == "done" and fractions == sorted(fractions) and fractions[-1] == 1.0
@@ -75,7 +76,7 @@ def test_cancel_during_extraction_changes_nothing(clean_scene, mods, counts):
     assert bpy.ops.prt.bake_transfer() == {"FINISHED"}
     before, meta = W.read_mesh(plane.data), plane["prt_bake"]
     counts["core"] = 0
-    job = runner.BakeRunner(bpy.context, settings=runner.settings_from_scene(clean_scene, order=2))
+    job = runner.TransferRunner(bpy.context, settings=runner.settings_from_scene(clean_scene, order=2))
     assert job.step().stage == "extract 1/4"
     job.cancel()
     assert job.cancelled and job.step() is None and job.bake.result is None
@@ -92,7 +93,7 @@ def _fake_op(mods, context, settings):
     for name in modal.BakeModalMixin.DRIVER_METHODS:
         setattr(fake, name, types.MethodType(getattr(op_cls, name), fake))
     fake.report = lambda level, msg: fake.reports.append((set(level), msg))
-    fake._runner = runner.BakeRunner(context, settings=settings)
+    fake._runner = runner.TransferRunner(context, settings=settings)
     modal._active = fake._runner
     fake._timer = context.window_manager.event_timer_add(0.1, window=context.window)
     return fake
@@ -145,7 +146,7 @@ def test_ctrl_c_during_extraction(clean_scene, mods, counts, monkeypatch):
         return out
 
     monkeypatch.setattr(extract, "extract_object", read_then_interrupt)
-    job = runner.BakeRunner(bpy.context, settings=runner.settings_from_scene(clean_scene, samples=8))
+    job = runner.TransferRunner(bpy.context, settings=runner.settings_from_scene(clean_scene, samples=8))
     assert job.run_blocking() is False
     assert job.cancelled and counts["core"] == 0 and len(job.inputs) < 3
     assert "prt_bake" not in plane

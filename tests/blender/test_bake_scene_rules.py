@@ -16,6 +16,7 @@ import scenes as S
 def mods(addon):
     base = addon.__name__
     m = {n: importlib.import_module(f"{base}.addon.{n}") for n in ("products", "runner", "extract")}
+    m["runner"] = importlib.import_module(f"{base}.addon.products.ldprt.runner")  # transfer (+ LDPRT)
     m["writer"] = m["products"].get("sh_transfer").writer
     return m
 
@@ -24,7 +25,7 @@ def _bake(mods, scene, receivers=None, **kw):
     """Bake with the blocking runner; returns ``({receiver: (V, n², 3)}, log messages)``."""
     runner = mods["runner"]
     settings = runner.settings_from_scene(scene, **kw)
-    job = runner.BakeRunner(bpy.context, receivers=receivers, settings=settings)
+    job = runner.TransferRunner(bpy.context, receivers=receivers, settings=settings)
     assert job.run_blocking()
     written = job.finish()
     W = mods["writer"]
@@ -178,7 +179,7 @@ def test_collection_instance_casts_shadow(clean_scene, mods):
     assert _shadowed(t["Plane"][:, 0, 0], free)
     assert any("instance(s) from 'Inst'" in m and "cannot receive" in m for m in msgs), msgs
     with pytest.raises(ValueError, match="collection instance.*only occlude"):
-        mods["runner"].BakeRunner(bpy.context, receivers=["Inst"])
+        mods["runner"].TransferRunner(bpy.context, receivers=["Inst"])
 
 
 def _instance_on_points(obj):
@@ -207,7 +208,7 @@ def test_geometry_nodes_instances_cast_shadow(clean_scene, mods):
     assert _shadowed(t["Plane"][:, 0, 0], free)
     assert any("4 instance(s) from 'Scatter'" in m for m in msgs), msgs
     with pytest.raises(ValueError, match="only instances.*Realize Instances"):
-        mods["runner"].BakeRunner(bpy.context, receivers=["Scatter"]).run_blocking()
+        mods["runner"].TransferRunner(bpy.context, receivers=["Scatter"]).run_blocking()
 
 
 @pytest.mark.parametrize("kind", ["curve", "text"])
@@ -231,7 +232,7 @@ def test_bevelled_curve_and_extruded_text_cast_shadow(clean_scene, mods, kind):
     label = "curve" if kind == "curve" else "text"
     assert any(f"{label} object 'Shape' occludes" in m and "only meshes can receive" in m for m in msgs), msgs
     with pytest.raises(ValueError, match=f"'Shape' is a {label} object.*Convert"):
-        mods["runner"].BakeRunner(bpy.context, receivers=["Shape"])
+        mods["runner"].TransferRunner(bpy.context, receivers=["Shape"])
 
 
 # ------------------------------------------------------------------ item 8: visibility
@@ -285,7 +286,7 @@ def test_render_visibility_decides(clean_scene, mods):
     assert _same(_plane_dc(mods, clean_scene), full)
     plane.hide_render = True
     with pytest.raises(ValueError, match="do not render.*'Plane'.*disabled in renders"):
-        mods["runner"].BakeRunner(bpy.context, receivers=["Plane"])
+        mods["runner"].TransferRunner(bpy.context, receivers=["Plane"])
 
 
 def test_hidden_receiver_can_be_named(clean_scene, mods):

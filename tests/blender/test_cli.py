@@ -107,9 +107,13 @@ def test_prt_bake_script_subprocess(scene_file, tmp_path):
 
 
 def test_cli_preview_missing_fails_cleanly(cli, scene_file, monkeypatch, capsys):
-    base = cli.__name__.rsplit(".", 1)[0]
-    monkeypatch.setitem(sys.modules, base + ".preview", None)  # import → ImportError
-    monkeypatch.delattr(sys.modules[base], "preview", raising=False)
+    # the preview set-up breaks (imports are at module top now: break the function itself)
+    objects = sys.modules[cli.__name__.rsplit(".", 1)[0] + ".preview.objects"]
+
+    def broken(*a, **k):
+        raise RuntimeError("preview module broken")
+
+    monkeypatch.setattr(objects, "setup", broken)
     mtime = scene_file.stat().st_mtime_ns
     assert cli.cli_bake([str(scene_file), "--samples", "4", "--preview", "--in-place"]) == 1
     assert "preview" in capsys.readouterr().err

@@ -24,7 +24,7 @@ def _ldprt_names(mesh):
 
 
 def _frames(addon, obj, uv):
-    ldprt = _m(addon, "ldprt")
+    ldprt = _m(addon, "products.ldprt.fit")
     return ldprt.evaluated_frames(obj, bpy.context.evaluated_depsgraph_get(), uv)
 
 
@@ -130,7 +130,7 @@ def test_a_stale_transfer_is_refused(addon, clean_scene):
 
 
 def test_a_mesh_without_uvs_gets_the_generated_uv_map(addon, clean_scene):
-    products, storage = _m(addon, "products"), _m(addon, "storage.ldprt")
+    products, storage = _m(addon, "products"), _m(addon, "products.ldprt.writer")
     # a closed mesh without any UV map, and a grid whose own UV map must stay untouched
     ball = S.add_sphere("Ball", radius=1.0, location=(0, 0, 0), subdivisions=3)
     bpy.ops.object.shade_smooth()
@@ -214,7 +214,7 @@ def test_degenerate_tangents_fall_back_to_a_lobe_on_the_normal(addon, clean_scen
 
 
 def test_a_failure_while_preparing_writes_nothing(addon, clean_scene, monkeypatch):
-    ldprt = _m(addon, "ldprt")
+    ldprt = _m(addon, "products.ldprt.fit")
     a = _grid_with_field(addon, "A")
     b = _grid_with_field(addon, "B", location=(3, 0, 0))
     for g in (a, b):
@@ -277,7 +277,7 @@ def test_deformation_is_not_staleness_but_edits_are(addon, clean_scene):
 
 # ---------------------------------------------------------------- band images
 def test_band_images_follow_the_world_and_survive_a_save(addon, clean_scene, tmp_path):
-    band_images, handlers = _m(addon, "preview.band_images"), _m(addon, "handlers")
+    band_images, handlers = _m(addon, "products.ldprt.band_images"), _m(addon, "handlers")
     lighting, core_attrs = _m(addon, "lighting"), _m(addon, "core.ldprt_attrs")
     grid = _grid_with_field(addon, order=3, lobes=1)
     _world, bg = P.color_world(clean_scene, color=(0.2, 0.3, 0.4), strength=1.0)

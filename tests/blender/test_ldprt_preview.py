@@ -36,7 +36,7 @@ def _posed(addon, scene, pose, order=ORDER, lobes=LOBES):
     P.hdri_world(scene, "studio.exr", rotation=(0.2, -0.3, 1.1), strength=0.8)
     P.add_sun(rotation=(math.radians(60), 0.0, math.radians(-30)), energy=2.0, angle_deg=8.0)
     L.pose_camera(scene, pose)
-    P.setup_render(scene, P.mod(addon, "preview").eevee_engine_id(), RES)
+    P.setup_render(scene, P.mod(addon, "preview.objects").eevee_engine_id(), RES)
     scene.prt_preview.keep_original = False
     assert bpy.ops.prt.fit_ldprt(lobes=lobes, scope="ALL") == {"FINISHED"}
     bone.rotation_mode = "QUATERNION"           # the bone's axes are the world's: pose = R

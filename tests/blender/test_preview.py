@@ -67,7 +67,7 @@ _M = {}
 
 @pytest.fixture(autouse=True)
 def _mods(addon):
-    _M["preview"] = S.mod(addon, "preview")
+    _M["preview"] = S.mod(addon, "preview.objects")
     _M["handlers"] = S.mod(addon, "handlers")
 
 

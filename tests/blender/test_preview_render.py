@@ -23,7 +23,7 @@ def _scene(addon, clean_scene, order, rotation_z=30.0):
     S.hdri_world(scene, "studio.exr", rotation=(0.2, -0.3, 1.1), strength=0.8)
     S.add_sun(rotation=(math.radians(35), 0.0, math.radians(60)), energy=2.0, angle_deg=8.0)
     S.ortho_camera(scene)
-    preview = S.mod(addon, "preview")
+    preview = S.mod(addon, "preview.objects")
     S.setup_render(scene, preview.eevee_engine_id(), RES)
     return scene, obj, T
 

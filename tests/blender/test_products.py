@@ -1,7 +1,8 @@
 """The Blender side of the product registry mirrors ``core.products``: every core product has
-a storage writer, a preview node group and an exporter (``addon/products.py``), and the
-products' attribute layouts never collide (so they coexist on one object). Core products
-whose Blender side is still to come are listed in ``addon/products.py: PENDING``; the test
+a storage writer, a preview node group and an exporter (``addon/products/__init__.py``, the
+registry, and each product's folder ``addon/products/<kind>/``), and the products' attribute
+layouts never collide (so they coexist on one object). Core products whose Blender side is
+still to come are listed in ``addon/products/__init__.py: PENDING``; the test
 expects exactly those to lack one (strict xfail), so the list cannot go stale."""
 import importlib
 import pathlib
@@ -14,7 +15,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 def _mods(addon):
     base = addon.__name__
     return {n: importlib.import_module(f"{base}.{n}")
-            for n in ("core.products", "addon.products", "addon.preview.groups", "addon.export")}
+            for n in ("core.products", "addon.products")}
 
 
 def _core_kinds():
@@ -24,10 +25,10 @@ def _core_kinds():
 
 
 def _pending():
-    # PENDING is a plain dict literal in addon/products.py; read it without importing bpy
+    # PENDING is a plain dict literal in the registry; read it without importing bpy
     import ast
 
-    tree = ast.parse((ROOT / "addon" / "products.py").read_text(encoding="utf-8"))
+    tree = ast.parse((ROOT / "addon" / "products" / "__init__.py").read_text(encoding="utf-8"))
     for node in tree.body:
         if isinstance(node, ast.Assign) and any(getattr(t, "id", "") == "PENDING" for t in node.targets):
             return ast.literal_eval(node.value)
@@ -39,19 +40,23 @@ def _pending():
     if k in _pending() else k for k in _core_kinds()])
 def test_core_product_has_a_writer_preview_and_exporter(addon, kind):
     m = _mods(addon)
-    blender, groups, export = m["addon.products"], m["addon.preview.groups"], m["addon.export"]
-    assert kind in blender.PRODUCTS, f"core product {kind!r} has no Blender entry in addon/products.py"
+    blender = m["addon.products"]
+    assert kind in blender.PRODUCTS, f"core product {kind!r} has no Blender entry in addon/products/__init__.py"
     p = blender.PRODUCTS[kind]
     assert p.kind == kind and p.core is m["core.products"].get(kind)
     w = p.writer
     assert w.kind == kind and w.array in p.core.ARRAYS
     for name in ("write", "read", "clear", "stale_reason", "is_baked", "metadata", "names"):
         assert callable(getattr(w, name)), (kind, name)
-    assert groups.GROUPS.get(kind) is p.preview, f"{kind}: no preview group in preview.groups.GROUPS"
+    assert blender.GROUPS.get(kind) is p.preview, f"{kind}: no preview group in products.GROUPS"
     for name in ("build", "write_inputs", "attribute_count"):
         assert callable(getattr(p.preview, name)), (kind, name)
-    assert export.EXPORTERS.get(kind) is p.exporter, f"{kind}: no exporter in export.EXPORTERS"
-    assert p.exporter.kind == kind and callable(p.exporter.export)
+    assert blender.EXPORTERS.get(kind) is p.exporter, f"{kind}: no exporter in products.EXPORTERS"
+    assert p.exporter.kind == kind
+    if p.exporter.section_of is None:        # its own files
+        assert callable(p.exporter.export)
+    else:                                    # a section of another product's export (LDPRT)
+        assert p.exporter.section_of in blender.PRODUCTS and callable(p.exporter.add_section)
     assert callable(p.make_job) and callable(p.entry) and callable(p.summary)
     docs = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
     assert f"\n### {kind}\n" in docs, f"docs/architecture.md has no '### {kind}' section"

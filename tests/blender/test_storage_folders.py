@@ -22,7 +22,7 @@ def _blocked(tmp_path, folder):
 
 
 def test_texel_file_storage_checks_its_folder_up_front(addon, clean_scene, tmp_path):
-    texel_runner = _m(addon, "addon.texel_runner")
+    texel_runner = _m(addon, "addon.products.sh_transfer_texel.runner")
     products = _m(addon, "addon.products")
     bpy.ops.mesh.primitive_plane_add(size=4)
     plane = bpy.context.object
@@ -41,7 +41,7 @@ def test_texel_file_storage_checks_its_folder_up_front(addon, clean_scene, tmp_p
 
 
 def test_volume_file_storage_checks_its_folder_up_front(addon, clean_scene, tmp_path):
-    volume_runner = _m(addon, "addon.volume_runner")
+    volume_runner = _m(addon, "addon.products.volume_sh.runner")
     ground, wall, vol, spheres = V.wall_scene(addon, clean_scene)
     V.volume_settings(vol, samples=16, surface_samples=8)
     _blocked(tmp_path, "prt_volumes")

@@ -168,7 +168,7 @@ def test_no_uv_map(addon, clean_scene):
     products = _m(addon, "addon.products")
     plane, _cube = _scene()
     plane.data.uv_layers.remove(plane.data.uv_layers[0])
-    texel_runner = _m(addon, "addon.texel_runner")
+    texel_runner = _m(addon, "addon.products.sh_transfer_texel.runner")
     with pytest.raises(ValueError, match="has no UV map"):
         texel_runner.TexelRunner(bpy.context, texel={"resolution": 8})
     with pytest.raises(RuntimeError, match="has no UV map"):
@@ -178,7 +178,7 @@ def test_no_uv_map(addon, clean_scene):
 
 def test_cancel_writes_nothing(addon, clean_scene):
     products = _m(addon, "addon.products")
-    texel_runner = _m(addon, "addon.texel_runner")
+    texel_runner = _m(addon, "addon.products.sh_transfer_texel.runner")
     plane, _cube = _scene(samples=64)
     r = texel_runner.TexelRunner(bpy.context, texel={"resolution": 64, "margin": 0})
     r.step()
@@ -192,7 +192,7 @@ def test_cancel_writes_nothing(addon, clean_scene):
 def test_handler_updates_the_preview_when_the_object_turns(addon, clean_scene):
     import preview_scenes as P
 
-    preview = _m(addon, "addon.preview")
+    preview = _m(addon, "addon.preview.objects")
     handlers = _m(addon, "addon.handlers")
     lighting = _m(addon, "addon.lighting")
     plane, _cube = _scene()

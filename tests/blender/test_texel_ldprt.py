@@ -35,7 +35,7 @@ def test_ldprt_maps_bake_store_and_preview(addon, clean_scene, tmp_path):
     assert bpy.ops.prt.setup_preview() == {"FINISHED"}
     node = plane.material_slots[0].material.node_tree.nodes["PRT Preview"]
     assert node.inputs.get("A0") is not None
-    preview = _m(addon, "addon.preview")
+    preview = _m(addon, "addon.preview.objects")
     assert not preview.needs_rebuild(plane)          # built once: the handler keeps it and its inputs
     _m(addon, "addon.handlers").sync(scene, bpy.context.evaluated_depsgraph_get())
     node = plane.material_slots[0].material.node_tree.nodes["PRT Preview"]
@@ -61,7 +61,7 @@ def test_ldprt_maps_bake_store_and_preview(addon, clean_scene, tmp_path):
 
 
 def test_band_polynomials_are_exact(addon):
-    tg = _m(addon, "addon.preview.texel_group")
+    tg = _m(addon, "addon.products.sh_transfer_texel.preview")
     ldprt = _m(addon, "core.ldprt")
     rng = np.random.default_rng(3)
     L = rng.normal(size=(9, 3))

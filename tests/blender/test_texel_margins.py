@@ -25,7 +25,7 @@ def test_margin_removes_black_seams(addon, clean_scene, tmp_path):
     P.color_world(scene, (0.8, 0.8, 0.8))
     S.settings(scene, order=3, samples=64)
     P.ortho_camera(scene, scale=2.0)
-    preview = importlib.import_module(addon.__name__ + ".addon.preview")
+    preview = importlib.import_module(addon.__name__ + ".addon.preview.objects")
     P.setup_render(scene, preview.eevee_engine_id(), 24)
     a = _render(scene, cube, 4, tmp_path)
     b = _render(scene, cube, 0, tmp_path)

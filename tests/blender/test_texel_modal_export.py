@@ -19,10 +19,10 @@ def mods(addon):
     base = addon.__name__
     return types.SimpleNamespace(
         op=importlib.import_module(base + ".operators.bake_texels").PRT_OT_bake_texels,
-        runner=importlib.import_module(base + ".addon.texel_runner"),
+        runner=importlib.import_module(base + ".addon.products.sh_transfer_texel.runner"),
         modal=importlib.import_module(base + ".addon.modal"),
         products=importlib.import_module(base + ".addon.products"),
-        export=importlib.import_module(base + ".addon.export"),
+        export=importlib.import_module(base + ".addon.products"),
         texel_exr=importlib.import_module(base + ".core.texel_exr"))
 
 
@@ -40,7 +40,7 @@ def _fake_op(m, context):
     for name in m.modal.BakeModalMixin.DRIVER_METHODS:
         setattr(fake, name, types.MethodType(getattr(m.op, name), fake))
     fake.report = lambda level, msg: fake.reports.append((set(level), msg))
-    settings = m.runner.runner.settings_from_scene(context.scene)
+    settings = m.runner.runner.settings_from_scene(context.scene, m.products.get("sh_transfer"))
     settings["chunk_rays"] = 1024
     fake._runner = m.runner.TexelRunner(context, settings=settings, texel={"resolution": 32, "margin": 2})
     m.modal._active = fake._runner

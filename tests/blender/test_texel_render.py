@@ -50,7 +50,7 @@ def test_texel_preview_matches_cycles(addon, clean_scene, tmp_path):
     assert bpy.ops.prt.setup_preview() == {"FINISHED"}
     assert plane.prt_preview.product == "sh_transfer_texel" and plane.prt_preview.method == "NODES"
     suz.visible_camera = False
-    preview = importlib.import_module(addon.__name__ + ".addon.preview")
+    preview = importlib.import_module(addon.__name__ + ".addon.preview.objects")
     P.setup_render(scene, preview.eevee_engine_id(), RES)
     eevee = P.render_still(scene, tmp_path / "eevee.exr")
     # Cycles: the same scene with the plane's original material, direct light only

@@ -15,10 +15,10 @@ import volume_scenes as V
 @pytest.fixture
 def m(addon):
     base = addon.__name__
-    mods = {n: importlib.import_module(f"{base}.{n}") for n in (
-        "addon.products", "addon.volume_runner", "addon.volume_object", "addon.storage.volume_images",
-        "addon.preview.probe_lit", "core.volume", "core.volume_ops")}
-    return type("M", (), {k.split(".")[-1]: v for k, v in mods.items()})
+    names = {"products": "addon.products", "volume_runner": "addon.products.volume_sh.runner",
+             "volume_object": "addon.products.volume_sh.object", "volume_images": "addon.products.volume_sh.writer",
+             "probe_lit": "addon.products.volume_sh.probe_lit", "volume": "core.volume", "volume_ops": "core.volume_ops"}
+    return type("M", (), {k: importlib.import_module(f"{base}.{v}") for k, v in names.items()})
 
 
 def _small(addon, scene, **kw):
@@ -65,7 +65,7 @@ def test_bake_volume_operator_writes_atlas_sidecar_and_metadata(m, clean_scene, 
     assert "packed" in " ".join(st.details)
     # the transfer product knows nothing of it; the preview machinery does not preview the volume
     assert not m.products.is_baked(vol, "sh_transfer")
-    assert importlib.import_module(addon.__name__ + ".addon.preview").product_of(vol) is None
+    assert importlib.import_module(addon.__name__ + ".addon.preview.objects").product_of(vol) is None
 
 
 def test_atlas_roundtrip_equals_core_result_packed_and_file(m, clean_scene, addon, tmp_path):
@@ -128,7 +128,7 @@ def test_staleness_copies_and_clear(m, clean_scene, addon):
 def test_export_writes_npz_the_core_reads(m, clean_scene, addon, tmp_path):
     scene = clean_scene
     ground, wall, vol, spheres, r = _baked_small(m, addon, scene)
-    export = importlib.import_module(addon.__name__ + ".addon.export")
+    export = importlib.import_module(addon.__name__ + ".addon.products")
     side = export.EXPORTERS["volume_sh"].export(bpy.context, [vol], str(tmp_path / "out.json"))
     e = side["volumes"][0]
     loaded = m.volume_ops.Volume.load(tmp_path / e["npz"])
@@ -226,7 +226,7 @@ def test_probe_display_toggle_draws_spheres_marks_invalid_and_never_renders(m, c
     r.finish()
     valid = r.bake.result["valid"]
     assert not valid.all()
-    viz = importlib.import_module(addon.__name__ + ".addon.preview.probe_viz")
+    viz = importlib.import_module(addon.__name__ + ".addon.products.volume_sh.display")
     vol.prt_volume.show_probes = True   # the update callback draws it
     disp = viz.display_object(vol)
     assert disp is not None and disp.hide_render and disp.hide_select
@@ -309,7 +309,7 @@ def test_probe_display_recolours_in_place_on_a_lighting_change(m, clean_scene, a
     a full rebuild gives."""
     scene = clean_scene
     ground, wall, vol, spheres, r = _baked_small(m, addon, scene)
-    viz = importlib.import_module(addon.__name__ + ".addon.preview.probe_viz")
+    viz = importlib.import_module(addon.__name__ + ".addon.products.volume_sh.display")
     vol.prt_volume.show_probes = True
     vl = bpy.context.view_layer
     vl.update()
@@ -330,7 +330,7 @@ def test_probe_display_recolours_in_place_on_a_lighting_change(m, clean_scene, a
     assert np.abs(after - before).max() > 1e-3            # the new lighting shows
     viz.remove(vol)                                       # a full rebuild under the same lighting
     L = m.probe_lit._scene_lighting(scene, None)
-    viz.refresh(vol, L, m.probe_lit._lighting_key(scene), force=True)
+    viz.refresh(vol, m.probe_lit.volume_state(vol), L, m.probe_lit._lighting_key(scene), force=True)
     disp = viz.display_object(vol)
     np.testing.assert_allclose(colours(), after, atol=1e-6)
 

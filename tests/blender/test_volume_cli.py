@@ -30,7 +30,7 @@ def scene_file(addon, clean_scene, tmp_path):
     V.wall_scene(addon, scene, spheres={"Open": V.SPHERES["Open"], "Shadow": V.SPHERES["Shadow"]})
     V.volume_settings(bpy.data.objects["Volume"], samples=32, surface_samples=16)
     V.front_camera(scene)
-    PS.setup_render(scene, importlib.import_module(addon.__name__ + ".addon.preview").eevee_engine_id(), res=64)
+    PS.setup_render(scene, importlib.import_module(addon.__name__ + ".addon.preview.objects").eevee_engine_id(), res=64)
     scene.render.resolution_x, scene.render.resolution_y = 92, 32
     path = tmp_path / "scene.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(path))

@@ -30,8 +30,8 @@ TOL_PIXEL = 0.01
 def _mods(addon):
     base = addon.__name__
     return {n: importlib.import_module(f"{base}.{p}") for n, p in (
-        ("runner", "addon.volume_runner"), ("lighting", "addon.lighting"), ("probe_lit", "addon.preview.probe_lit"),
-        ("preview", "addon.preview"), ("volume_ops", "core.volume_ops"), ("sh", "core.sh"),
+        ("runner", "addon.products.volume_sh.runner"), ("lighting", "addon.lighting"), ("probe_lit", "addon.products.volume_sh.probe_lit"),
+        ("preview", "addon.preview.objects"), ("volume_ops", "core.volume_ops"), ("sh", "core.sh"),
         ("sh_ops", "core.sh_ops"))}
 
 

@@ -22,7 +22,7 @@ ALBEDO = (0.8, 0.8, 0.8)
 
 
 def volume_mod(addon):
-    return PS.mod(addon, "volume_object")
+    return PS.mod(addon, "products.volume_sh.object")
 
 
 def add_wall(name="Wall", center=(1.0, 0.0, 0.75), size=(0.1, 2.0, 1.5), cuts=5):

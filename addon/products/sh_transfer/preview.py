@@ -1,4 +1,5 @@
-"""Preview node groups, one per product kind: :data:`GROUPS`.
+"""The ``sh_transfer`` preview node group, :class:`TransferGroup` (the registry's
+``GROUPS["sh_transfer"]``), and the interface every product's preview entry follows.
 
 An entry relights a product's stored attributes in the shader (EEVEE and Cycles):
 
@@ -24,10 +25,10 @@ from __future__ import annotations
 
 import bpy
 
-from ...core import packing
-from . import rotation, sh_image
+from ....core import packing
+from ...preview import cpu, materials, rotation, sh_image
+from ...preview.materials import GROUP_NODE  # noqa: F401  (the group node in a preview material)
 
-GROUP_NODE = "PRT Preview"     # the group node in a preview material
 GROUP_VERSION = 2              # 1: lighting as per-material group inputs (rotated on the CPU)
 CHANNELS = packing.CHANNELS
 _AXES = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
@@ -123,8 +124,6 @@ class TransferGroup:
     def needs_rebuild(cls, obj, writer) -> bool:
         """Some preview material of ``obj`` shows an outdated group (a file saved by an
         earlier version, whose lighting was per-material inputs)."""
-        from . import materials
-
         for mat in materials.preview_materials(obj, own=True):
             node = mat.node_tree.nodes.get(GROUP_NODE) if mat.node_tree else None
             if node is not None and node.bl_idname == "ShaderNodeGroup" and not cls.is_current(node.node_tree):
@@ -246,22 +245,8 @@ class TransferGroup:
     @classmethod
     def apply_lighting(cls, obj, writer, method: str, L_world, L_obj):
         """``obj``'s preview update: the shared image (NODES), or the CPU colour (CPU)."""
-        from . import cpu
-
         if method == "NODES":
             sh_image.fill(L_world)
         else:
             cpu.relight(obj, writer, L_obj)
 
-
-from .probe_lit_group import ProbeLitGroup  # noqa: E402  (volume_sh: lights other objects)
-
-GROUPS = {TransferGroup.kind: TransferGroup, ProbeLitGroup.kind: ProbeLitGroup}
-
-from .ldprt_group import LdprtGroup  # noqa: E402  (ldprt: tangent-space lobes + band images)
-
-GROUPS[LdprtGroup.kind] = LdprtGroup
-
-from .texel_group import TexelGroup  # noqa: E402  (sh_transfer_texel: coefficient images via UVs)
-
-GROUPS[TexelGroup.kind] = TexelGroup

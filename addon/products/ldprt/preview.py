@@ -24,8 +24,11 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-from ...core import ldprt_attrs
+from ....core import ldprt as core_ldprt
+from ....core import ldprt_attrs, tangents
+from ...preview import cpu, materials
 from . import band_images
+from . import fit as ldprt
 
 GROUP_VERSION = 2
 TANGENT_ATTRIBUTES = 1     # what EEVEE counts for the Normal Map's tangent (measured)
@@ -55,8 +58,6 @@ class LdprtGroup:
     @classmethod
     def needs_rebuild(cls, obj, writer) -> bool:
         """Some preview material of ``obj`` shows a group of another (order, lobes)."""
-        from . import materials
-
         want = cls.group_name(writer.order(obj) or 0, writer.lobes(obj) or 0)
         for mat in materials.preview_materials(obj, own=True):
             node = mat.node_tree.nodes.get("PRT Preview") if mat.node_tree else None
@@ -190,9 +191,6 @@ class LdprtGroup:
 def object_axes(obj, writer, depsgraph=None):
     """``(axes (V, K, 3) object space of the evaluated mesh *now*, zh (V, K, n, 3))`` of
     ``obj``'s fit: the stored tangent-space axes decoded with the current evaluated frames."""
-    from ...core import tangents
-    from .. import ldprt
-
     data = writer.read(obj)
     meta = writer.metadata(obj) or {}
     dg = depsgraph or bpy.context.evaluated_depsgraph_get()
@@ -205,9 +203,6 @@ def object_axes(obj, writer, depsgraph=None):
 def relight_cpu(obj, writer, L_obj):
     """CPU fallback: exit radiance of the lobes (decoded in the current pose) into
     ``_prt_radiance``."""
-    from ...core import ldprt as core_ldprt
-    from . import cpu
-
     axes, zh = object_axes(obj, writer)
     order = zh.shape[2]
     L = np.zeros((order * order, 3))

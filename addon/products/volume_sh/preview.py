@@ -1,4 +1,4 @@
-"""The "PRT Probe Lit" shader node groups (product ``volume_sh``, :data:`.groups.GROUPS`).
+"""The "PRT Probe Lit" shader node groups (product ``volume_sh``, :data:`addon.products.GROUPS`).
 
 An object lit by a probe volume shades its diffuse exit radiance
 
@@ -35,7 +35,10 @@ from __future__ import annotations
 import functools
 import math
 
+import bpy
 import numpy as np
+
+from ....core import sh, sh_ops
 
 GROUP_NODE = "PRT Probe Lit"        # the group node in a probe-lit material
 GROUP_NAME = "PRT Probe Lit"
@@ -58,8 +61,6 @@ def monomials(n) -> np.ndarray:
 @functools.lru_cache(maxsize=1)
 def basis_to_monomials() -> np.ndarray:
     """``P (9, 9)`` with ``Y_k(n) = Σ_t P[k, t] f_t(n)`` on the unit sphere, k < 9 (bands 0–2)."""
-    from ...core import sh
-
     d = np.random.default_rng(0).normal(size=(4096, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     F = monomials(d)
@@ -70,8 +71,6 @@ def basis_to_monomials() -> np.ndarray:
 
 def irradiance_scale(order: int = 3) -> np.ndarray:
     """``A_l / π`` per coefficient of bands ``0 .. order−1``."""
-    from ...core import sh, sh_ops
-
     return np.array([sh_ops.cosine_lobe_a(int(l)) for l in sh.band_of(order)]) / math.pi
 
 
@@ -237,7 +236,7 @@ def _albedo_socket(ng):
 
 # ---------------------------------------------------------------- the per-object group
 class ProbeLitGroup:
-    """:data:`.groups.GROUPS` entry of ``volume_sh``: the per-object "PRT Probe Lit" group.
+    """:data:`addon.products.GROUPS` entry of ``volume_sh``: the per-object "PRT Probe Lit" group.
 
     Unlike the surface products' groups it previews *other* objects than the baked one (the
     dynamic objects a volume lights), reads no vertex attributes and takes the probe SH at the
@@ -268,8 +267,6 @@ class ProbeLitGroup:
     @classmethod
     def build(cls, writer=None, order: int | None = None):
         """The shared per-object group (built once, rebuilt when outdated)."""
-        import bpy
-
         ng = bpy.data.node_groups.get(GROUP_NAME)
         if ng is not None and ng.bl_idname == "ShaderNodeTree" and ng.get("prt_version") == GROUP_VERSION \
                 and ng.get("prt_probe_lit") == "object":
@@ -360,7 +357,6 @@ def build_pixel(volume_name: str, image, bounds, resolution, normal_bias: float 
     default (``docs/volumes.md``, "Per pixel")."""
     if filtering not in FILTERINGS:
         raise ValueError(f"filtering must be one of {FILTERINGS}, got {filtering!r}")
-    import bpy
 
     name = PIXEL_PREFIX + volume_name
     lo = np.array(bounds[:3], dtype=np.float64)

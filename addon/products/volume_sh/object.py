@@ -13,6 +13,7 @@ shears) the box is refused with a clear message; scale and translation are fine.
 """
 from __future__ import annotations
 
+import bpy
 import numpy as np
 
 VOLUME_TYPES = ("VOLUME", "GRID")  # 4.1+ / before 4.1
@@ -89,8 +90,6 @@ def signature(obj) -> dict:
 
 def add(context, name="PRT Volume", location=(0.0, 0.0, 0.0), scale=(1.0, 1.0, 1.0), resolution=(4, 4, 4)):
     """A new Light Probe Volume object linked to the scene's collection (tests, scripts)."""
-    import bpy
-
     types = {i.identifier for i in bpy.types.LightProbe.bl_rna.properties["type"].enum_items}
     lp = bpy.data.lightprobes.new(name, "VOLUME" if "VOLUME" in types else "GRID")
     obj = bpy.data.objects.new(name, lp)

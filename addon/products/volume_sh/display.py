@@ -10,7 +10,12 @@ out of every bake (``hide_render``); it is re-coloured when the lighting changes
 """
 from __future__ import annotations
 
+import bmesh
+import bpy
 import numpy as np
+
+from . import object as volume_object
+from . import preview as probe_lit_group
 
 PREFIX = "PRT Probes · "
 TAG = "prt_probe_display"   # on the display object and mesh: the volume's name
@@ -22,15 +27,11 @@ _geom_sigs: dict = {}  # volume session_uid -> (volume state key, probe size) of
 
 
 def displayed_volumes(scene) -> list:
-    from .. import volume_object
-
     return [o for o in scene.objects if volume_object.is_volume(o)
             and getattr(getattr(o, "prt_volume", None), "show_probes", False)]
 
 
 def display_object(vol_obj):
-    import bpy
-
     for o in bpy.data.objects:
         if o.get(TAG) == vol_obj.name and o.name.startswith(PREFIX):
             return o
@@ -38,8 +39,6 @@ def display_object(vol_obj):
 
 
 def remove(vol_obj) -> bool:
-    import bpy
-
     o = display_object(vol_obj)
     _sigs.pop(vol_obj.session_uid, None)
     _geom_sigs.pop(vol_obj.session_uid, None)
@@ -52,24 +51,7 @@ def remove(vol_obj) -> bool:
     return True
 
 
-def update(vol_obj):
-    """After the toggle or size changed: draw (with the scene's lighting) or remove."""
-    import bpy
-
-    if not vol_obj.prt_volume.show_probes:
-        remove(vol_obj)
-        return
-    from . import probe_lit
-
-    scene = bpy.context.scene
-    L = probe_lit._scene_lighting(scene, None)
-    if L is not None:
-        refresh(vol_obj, L, probe_lit._lighting_key(scene), force=True)
-
-
 def _icosphere():
-    import bmesh
-
     bm = bmesh.new()
     try:
         bmesh.ops.create_icosphere(bm, subdivisions=1, radius=1.0)
@@ -81,8 +63,6 @@ def _icosphere():
 
 
 def _material():
-    import bpy
-
     mat = bpy.data.materials.get(MATERIAL)
     if mat is not None and mat.get(TAG):
         return mat
@@ -102,13 +82,11 @@ def _material():
     return mat
 
 
-def refresh(vol_obj, L_world, lsig, force: bool = False) -> bool:
-    """Draw ``vol_obj``'s probes under ``L_world``; False when nothing changed."""
-    import bpy
+def refresh(vol_obj, st, L_world, lsig, force: bool = False) -> bool:
+    """Draw ``vol_obj``'s probes (``st``: its :func:`.probe_lit.volume_state`) under
+    ``L_world``; False when nothing changed."""
 
-    from . import probe_lit, probe_lit_group
 
-    st = probe_lit.volume_state(vol_obj)
     rad = st.relight(L_world, lsig)
     size = float(vol_obj.prt_volume.probe_size)
     sig = (st.key, lsig, round(size, 6))

@@ -12,11 +12,12 @@ so a file renders right even where the add-on is not installed.
 from __future__ import annotations
 
 import hashlib
+import time
 
 import bpy
 import numpy as np
 
-from ...core import ldprt_attrs
+from ....core import ldprt_attrs
 
 PREFIX = ".PRT LDPRT T"          # ".PRT LDPRT T0", ".PRT LDPRT T1", ...: hidden from ID menus
 TAG = "prt_ldprt_band"
@@ -73,8 +74,6 @@ def _digest(L) -> str:
 def fill(L_world, force: bool = False) -> bool:
     """Write ``T_l`` of world lighting ``L_world`` (n², 3) into every band image present.
     Returns True when something was written."""
-    import time
-
     imgs = existing()
     if not imgs:
         return False

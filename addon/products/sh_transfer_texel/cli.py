@@ -9,21 +9,31 @@ usage errors, exit code 2); a missing UV map is found once it is open (exit code
 """
 from __future__ import annotations
 
-TARGETS = ("vertices", "image")
+from ....core import texel, texels
+from . import runner as texel_runner
+
+TARGET = "image"          # --target image: the surface bake goes into images (addon/cli.py)
+
+
+def _field(name):
+    """The texel setting ``name`` (defaults and limits live once, in ``core.texel.FIELDS``)."""
+    return next(f for f in texel.FIELDS if f.name == name)
+
+
+_RESOLUTION = _field("resolution")
 
 
 def add_arguments(p):
-    from ..core import texels
-
-    g = p.add_argument_group("texel bake (--target image)")
-    g.add_argument("--target", choices=TARGETS, default="vertices",
-                   help="bake per vertex (default) or into float images over a UV map (sh_transfer_texel)")
+    g = p.add_argument_group("texel bake (--target image: float images over a UV map, sh_transfer_texel)")
     g.add_argument("--uv", metavar="UVMAP", default="",
                    help="UV map to bake into (default: each object's render-active UV map)")
     g.add_argument("--resolution", type=int, default=None,
-                   help=f"image width and height in texels, 1..{texels.MAX_RESOLUTION} (default 1024)")
-    g.add_argument("--margin", type=int, default=None, help="texels filled around each UV chart (default 16)")
-    g.add_argument("--supersample", type=int, default=None, help="s x s sample positions per texel (default 1)")
+                   help=f"image width and height in texels, 1..{texels.MAX_RESOLUTION} (default {_RESOLUTION.default})")
+    g.add_argument("--margin", type=int, default=None,
+                   help=f"texels filled around each UV chart (default {_field('margin').default})")
+    g.add_argument("--supersample", type=int, default=None,
+                   help=f"s x s sample positions per texel, 1..{texels.MAX_SUPERSAMPLE} (default "
+                        f"{_field('supersample').default})")
     g.add_argument("--selected-to-active", metavar="HIGH[,HIGH2]", default=None,
                    help="bake these high-poly objects onto the one --objects low-poly (it leaves the scene)")
     g.add_argument("--cage", type=float, default=None,
@@ -34,7 +44,7 @@ def add_arguments(p):
 
 
 def texel_settings(args) -> dict:
-    out = {"resolution": 1024 if args.resolution is None else args.resolution, "ldprt": int(args.ldprt or 0)}
+    out = {"resolution": _RESOLUTION.default if args.resolution is None else args.resolution, "ldprt": int(args.ldprt or 0)}
     if args.margin is not None:
         out["margin"] = args.margin
     if args.supersample is not None:
@@ -44,7 +54,7 @@ def texel_settings(args) -> dict:
 
 def check(args) -> str:
     """A usage problem of the texel options ('' when there is none)."""
-    image = args.target == "image"
+    image = args.target == TARGET
     if not image:
         given = [f"--{n}" for n in ("resolution", "margin", "supersample") if getattr(args, n) is not None]
         if args.uv:
@@ -54,7 +64,6 @@ def check(args) -> str:
         if args.cage is not None:
             given.append("--cage")
         return f"{', '.join(given)} need(s) --target image" if given else ""
-    from ..core import texel
 
     if args.selected_to_active is not None:
         if not [n for n in args.selected_to_active.split(",") if n.strip()]:
@@ -75,8 +84,6 @@ def check(args) -> str:
 
 
 def make_runner(args, context, receivers, settings):
-    from . import texel_runner
-
     high = tuple(n.strip() for n in (args.selected_to_active or "").split(",") if n.strip())
     return texel_runner.TexelRunner(context, receivers=receivers, settings=settings, texel=texel_settings(args),
                                     uv_map=args.uv, storage=args.texel_storage, high=high,

@@ -12,9 +12,16 @@ turned into the world frame, in the triangles' world winding. Nothing in Blender
 """
 from __future__ import annotations
 
+import bpy
 import numpy as np
 
-from . import extract, products, runner
+from ....core import frames, transfer
+from ....core import texel as core_texel
+from ....core.jobs import Progress
+from ... import extract, runner
+from ...storage import mesh_attributes
+from .. import sh_transfer
+from . import writer as texel_writer
 
 KIND = "sh_transfer_texel"
 TEXEL_KEYS = ("resolution", "height", "margin", "supersample", "conservative", "overlap", "packing", "ldprt")
@@ -106,17 +113,12 @@ class TexelRunner(runner.BakeRunner):
 
     def __init__(self, context, receivers=None, settings: dict | None = None, texel: dict | None = None,
                  uv_map: str = "", storage: str = "packed", log=None, high=(), cage: float | None = None):
-        import bpy
-
-        from ..core import texel as core_texel
-        from ..core import transfer
-
-        super().__init__(context, receivers=receivers, settings=settings, log=log)
+        super().__init__(context, sh_transfer.PRODUCT, receivers=receivers, settings=settings, log=log)
         self.high = tuple(high or ())
         self.cage = None
         if self.high:
             self._check_high(bpy, cage)
-        self.product = products.get(KIND)
+        self.kind, self.writer = KIND, texel_writer.WRITER   # baked with the transfer's settings
         texel = dict(texel or {})
         unknown = sorted(set(texel) - set(TEXEL_KEYS))
         if unknown:
@@ -131,7 +133,7 @@ class TexelRunner(runner.BakeRunner):
             raise ValueError(f"texel storage must be 'packed' or 'file', got {storage!r}")
         if self.storage == "file":
             for name in self.receivers:  # before the bake: an unwritable folder never costs one
-                problem = self.product.writer.file_problem(name)
+                problem = self.writer.file_problem(name)
                 if problem:
                     raise ValueError(problem)
         self.uv_names = {}
@@ -143,8 +145,6 @@ class TexelRunner(runner.BakeRunner):
         self._steps = self._texel_steps(core_settings)
 
     def _check_high(self, bpy, cage):
-        from ..core import texel as core_texel
-
         if len(self.receivers) != 1:
             raise ValueError(f"Selected to Active bakes one low-poly object (the active one), got "
                              f"{len(self.receivers)}: {', '.join(self.receivers) or 'none'}")
@@ -167,9 +167,6 @@ class TexelRunner(runner.BakeRunner):
                 raise ValueError(f"high-poly {h!r} is a Blocker: a blocker only occludes, it cannot be baked from")
 
     def _texel_steps(self, core_settings):
-        from ..core import texel as core_texel
-        from ..core.jobs import Progress
-
         gather = extract.gather_steps(self.view_layer, log=self.log, pairs=self._pairs,
                                       need_reflector_albedo=core_settings.mode == "interreflected" or bool(self.high),
                                       interreflected=core_settings.mode == "interreflected")
@@ -187,7 +184,6 @@ class TexelRunner(runner.BakeRunner):
         missing = [h for h in self.high if h not in {i.name for i in self.inputs}]
         if missing:
             raise ValueError(f"high-poly object(s) {', '.join(missing)} could not be read (see the warnings)")
-        import bpy
 
         dg = extract._evaluated(self.view_layer)
         meshes = [i.mesh_input() for i in self.inputs]
@@ -215,11 +211,6 @@ class TexelRunner(runner.BakeRunner):
 
     def finish(self):
         """Write every target's images (call once, after the bake completed)."""
-        import bpy
-
-        from ..core import frames
-        from ..core import texel as core_texel
-        from .storage import mesh_attributes
 
         if not self.done or self.bake.result is None:
             raise RuntimeError("the bake has not completed")
@@ -258,7 +249,7 @@ class TexelRunner(runner.BakeRunner):
                          "source": {k: v for k, v in (res.metadata.get("source") or {}).items()
                                     if isinstance(v, (int, float, str, bool))}},
             }
-            self.product.writer.write(obj, inp, local, entry, storage=self.storage,
+            self.writer.write(obj, inp, local, entry, storage=self.storage,
                                       packing=self.texel.packing)
             written.append(obj.name)
         self.written = written

@@ -32,10 +32,12 @@ import os
 import shutil
 import tempfile
 
+import bpy
 import numpy as np
 
-from . import metadata, owner
-from .images import ImageWriter, abspath
+from ....core import texel_exr
+from ...storage import metadata, owner
+from ...storage.images import ImageWriter, abspath
 
 KIND = "sh_transfer_texel"
 IMAGES_PROP = "prt_texel_images"     # object ID property group: part name -> image
@@ -56,16 +58,12 @@ def image_name(obj_name: str, part: str) -> str:
 
 def parts(order: int, packing: str = "rgb") -> list[str]:
     """The coefficient image parts of a bake of ``order`` (``T00 …`` or ``TP0 …``)."""
-    from ...core import texel_exr
-
     return [p["part"] for p in texel_exr.transfer_layout(order, packing)]
 
 
 def load_exr_image(path: str, storage: str, rel: str):
     """Load an EXR written for a bake as a Non-Color float image; packed (its file bytes, lossless)
     or pointing at ``rel``."""
-    import bpy
-
     img = bpy.data.images.load(path, check_existing=False)
     img.colorspace_settings.name = "Non-Color"
     if storage == "packed":
@@ -100,8 +98,6 @@ class TexelWriter(ImageWriter):
     # ---- one object
     def images(self, obj) -> dict:
         """``{part: image}`` ``obj`` points at (owned or not)."""
-        import bpy
-
         group = obj.get(IMAGES_PROP) if hasattr(obj, "get") else None
         if group is None or not hasattr(group, "keys"):
             return {}
@@ -199,9 +195,6 @@ class TexelWriter(ImageWriter):
     def write(self, obj, inp, arrays, entry: dict, storage: str = "packed", packing: str = "rgb") -> str:
         """Store one target's arrays (object space) on ``obj`` with metadata ``entry``. Every
         file is written (and every image loaded) before the previous bake is replaced."""
-        import bpy
-
-        from ...core import texel_exr
 
         if storage not in ("packed", "file"):
             raise ValueError(f"texel storage must be 'packed' or 'file', got {storage!r}")
@@ -273,8 +266,6 @@ class TexelWriter(ImageWriter):
     def clear(self, obj, keep_image: bool = False) -> bool:
         """Remove ``obj``'s texel bake: metadata and its pointers to the images; its own images go
         once nothing else uses them (never another object's; files stay on disk)."""
-        import bpy
-
         changed = False
         st = self.storage(obj)
         imgs = self.images(obj)

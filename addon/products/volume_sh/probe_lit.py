@@ -27,10 +27,17 @@ from __future__ import annotations
 import hashlib
 import logging
 
+import bpy
 import numpy as np
+from bpy.app.handlers import persistent
 
-from . import materials, probe_lit_group, probe_viz
-from .probe_lit_group import GROUP_NODE
+from ....core import volume_ops
+from ... import lighting, nodes
+from ...preview import materials
+from . import object as volume_object
+from . import preview as probe_lit_group, display as probe_viz
+from . import writer as volume_writer
+from .preview import GROUP_NODE
 
 MODES = ("OBJECT", "PIXEL")
 ATLAS_PREFIX = ".PRT Probe Atlas · "
@@ -50,9 +57,7 @@ _users: dict = {}   # scene key -> (targets, displays): lists of objects
 
 
 def _writer():
-    from .. import products
-
-    return products.get("volume_sh").writer
+    return volume_writer.WRITER
 
 
 def forget_users():
@@ -99,8 +104,6 @@ class _VolumeState:
 
 def volume_state(vol_obj) -> _VolumeState:
     """The in-memory volume of a baked volume object (``ValueError`` when it has none)."""
-    from ...core import volume_ops
-
     w = _writer()
     if not w.is_baked(vol_obj):
         why = w.not_owned_reason(vol_obj) or "bake it first (PRT ▸ Bake Probe Volume)"
@@ -130,8 +133,6 @@ def volume_changed(vol_obj):
 
 def lookup(st: _VolumeState, origin) -> tuple[np.ndarray, np.ndarray, bool]:
     """``(R0 (n², 3), G (3, n², 3), valid)`` at world point ``origin`` (relit state)."""
-    from ...core import volume_ops
-
     rad = st.radiance
     s = volume_ops.sample(st.vol, rad, np.asarray(origin, dtype=np.float64)[None], visibility=False)
     return s.coefficients[0], s.apply(st.grad)[0], bool(s.valid[0])
@@ -140,15 +141,11 @@ def lookup(st: _VolumeState, origin) -> tuple[np.ndarray, np.ndarray, bool]:
 # ---------------------------------------------------------------- the atlas (per pixel)
 def atlas_image(vol_obj):
     """The per-pixel irradiance atlas image of ``vol_obj`` (None before a per-pixel set-up)."""
-    import bpy
-
     return bpy.data.images.get(ATLAS_PREFIX + vol_obj.name)
 
 
 def _fill_atlas(vol_obj, st: _VolumeState):
     """Write the relit weights into the volume's atlas image (made or resized as needed)."""
-    import bpy
-
     px = probe_lit_group.atlas_pixels(st.radiance)
     h, w = px.shape[:2]
     name = ATLAS_PREFIX + vol_obj.name
@@ -184,8 +181,6 @@ def pixel_group(vol_obj, st: _VolumeState, img):
 # ---------------------------------------------------------------- set-up and removal
 def check(obj, vol_obj, mode: str = "OBJECT"):
     """``ValueError`` with the reason when ``obj`` cannot be lit by ``vol_obj`` in ``mode``."""
-    from .. import volume_object
-
     if obj is None:
         raise ValueError("no object to light")
     if getattr(obj, "type", None) != "MESH":
@@ -203,8 +198,6 @@ def check(obj, vol_obj, mode: str = "OBJECT"):
 
 def _albedo_link(tree, group_node, original):
     """Link the material's base colour (Principled / Diffuse BSDF) into the group's Albedo."""
-    from .. import nodes
-
     sock_in = group_node.inputs["Albedo"]
     out = nodes.active_output(tree, "ShaderNodeOutputMaterial")
     bsdf = None
@@ -229,18 +222,24 @@ def _albedo_link(tree, group_node, original):
     return "base colour"
 
 
-def setup(obj, scene, vol_obj, mode: str = "OBJECT", log=None) -> str:
+def setup(obj, scene, vol_obj, mode: str = "OBJECT", log=None, clear_preview=None) -> str:
     """Give ``obj`` a probe-lit preview from ``vol_obj`` (replacing any preview it has).
-    Returns a note for the user. Checks first (``ValueError``), then changes materials."""
+    Returns a note for the user. Checks first (``ValueError``), then changes materials.
+    ``clear_preview(obj)``: removes a surface PRT preview of ``obj`` first (callers pass
+    :func:`addon.preview.objects.remove`, which sits above the registry; without it only the
+    preview materials are restored)."""
     check(obj, vol_obj, mode)
     st = volume_state(vol_obj)
     L = _scene_lighting(scene, None)
     st.relight(L, _lighting_key(scene))
     pv = obj.prt_probe
     remove(obj, keep_mode=True)
-    from . import remove as remove_surface_preview
 
-    remove_surface_preview(obj)  # a surface PRT preview would fight over the slots
+    # a surface PRT preview would fight over the slots
+    if clear_preview is not None:
+        clear_preview(obj)
+    else:
+        materials.restore(obj)
     settings = scene.prt_preview
     if mode == "OBJECT":
         group = probe_lit_group.ProbeLitGroup.build()
@@ -295,22 +294,30 @@ def _scene_key(scene):
     return getattr(scene, "session_uid", None) or scene.name
 
 
+def update_display(vol_obj):
+    """After the Show Probes toggle or the probe size changed: draw the volume's probes (with
+    the scene's lighting) or remove them."""
+    if not vol_obj.prt_volume.show_probes:
+        probe_viz.remove(vol_obj)
+        return
+    scene = bpy.context.scene
+    L = _scene_lighting(scene, None)
+    if L is not None:
+        probe_viz.refresh(vol_obj, volume_state(vol_obj), L, _lighting_key(scene), force=True)
+
+
 def _lighting_key(scene) -> str:
     return hashlib.blake2b(scene.prt_light.coefficients.encode(), digest_size=8).hexdigest()
 
 
 def _scene_lighting(scene, depsgraph, force=False):
-    from .. import lighting
-
     s = scene.prt_light
     key = _scene_key(scene)
     if s.auto_update or not s.coefficients or force:
         sig = lighting.lighting_signature(scene, depsgraph)
         if force or not s.coefficients or _light_sigs.get(key) != sig:
             # The surface previews' handler may have derived it already for this signature.
-            from .. import handlers
-
-            if force or not s.coefficients or handlers._light_sigs.get(key) != sig:
+            if force or not s.coefficients or lighting.DERIVED.get(key) != sig:
                 lighting.update_scene(scene, depsgraph)
             _light_sigs[key] = sig
     return lighting.stored(scene)
@@ -328,8 +335,6 @@ def _volume_cleared(vol_obj) -> bool:
     if vol_obj is None:
         return True
     try:
-        from .. import volume_object
-
         return volume_object.is_volume(vol_obj) and _writer().metadata(vol_obj) is None
     except ReferenceError:
         return True
@@ -343,8 +348,6 @@ def has_targets(scene) -> bool:
 def _probe_users(scene, depsgraph=None):
     """``(targets, displays)`` of ``scene`` from the index (:data:`_users`); a collection
     update in ``depsgraph`` (objects added, removed, linked, duplicated) rescans."""
-    import bpy
-
     key = _scene_key(scene)
     if depsgraph is not None and key in _users:
         if any(isinstance(u.id, bpy.types.Collection) for u in depsgraph.updates):
@@ -440,7 +443,7 @@ def _sync(scene, depsgraph, force, result):
         stats["object_updates"] += 1
     for vol_obj in displays:
         try:
-            if probe_viz.refresh(vol_obj, L, lsig, force=force):
+            if probe_viz.refresh(vol_obj, volume_state(vol_obj), L, lsig, force=force):
                 result["displays"].append(vol_obj.name)
         except ValueError as ex:
             _log.warning("PRT probe display: %s: %s", vol_obj.name, ex)
@@ -448,9 +451,6 @@ def _sync(scene, depsgraph, force, result):
 
 # ---------------------------------------------------------------- handlers
 def _handlers():
-    import bpy
-    from bpy.app.handlers import persistent
-
     @persistent
     def prt_probe_lit_depsgraph(scene, depsgraph=None):
         if not _busy:

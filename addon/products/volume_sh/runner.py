@@ -14,8 +14,16 @@ from __future__ import annotations
 
 import time
 
-from . import extract, products, runner, settings_props, volume_object
-from .modal import StepsRunner
+import bpy
+
+from ....core import volume as core_volume
+from ....core.jobs import Progress
+from ....core.log import Log
+from ... import extract, runner, settings_props
+from ...modal import StepsRunner
+from . import probe_lit
+from . import writer as volume_writer
+from . import object as volume_object
 
 KIND = "volume_sh"
 
@@ -23,7 +31,7 @@ KIND = "volume_sh"
 def settings_from_object(obj, **overrides) -> dict:
     """Core settings (``core.volume.FIELDS`` spelling) from ``obj.prt_volume``, with keyword
     overrides (None = keep)."""
-    fields = products.get(KIND).core.FIELDS
+    fields = core_volume.FIELDS
     s = settings_props.values(obj.prt_volume, fields)
     s.update({k: v for k, v in overrides.items() if v is not None})
     return s
@@ -49,14 +57,11 @@ class VolumeRunner(StepsRunner):
 
     def __init__(self, context, volume, settings: dict | None = None, log=None, storage: str | None = None,
                  exclude=(), surface_transfer: dict | None = None):
-        from ..core.log import Log
-
         self.t0 = time.perf_counter()
         self.log = log if log is not None else Log()
         self.scene = context.scene
         self.view_layer = context.view_layer
-        self.product = products.get(KIND)
-        import bpy
+        self.writer = volume_writer.WRITER
 
         obj = bpy.data.objects.get(volume) if isinstance(volume, str) else volume
         if obj is None:
@@ -69,11 +74,11 @@ class VolumeRunner(StepsRunner):
         self.view_layer.update()  # matrix_world after edits made since the last evaluation
         bounds, res = volume_object.grid(obj)
         given = dict(settings) if settings is not None else settings_from_object(obj)
-        fields = {f.name for f in self.product.core.FIELDS}
+        fields = {f.name for f in core_volume.FIELDS}
         unknown = sorted(set(given) - fields)
         if unknown:
             raise ValueError(f"unknown {KIND} setting(s): {', '.join(unknown)}")
-        core_settings = self.product.settings_type(bounds=bounds, resolution=res,
+        core_settings = core_volume.VolumeSettings(bounds=bounds, resolution=res,
                                                    **{"workers": runner._workers(), **given}).validate()
         self.core_settings = core_settings
         self.settings = {name: getattr(core_settings, name) for name in sorted(fields)}
@@ -81,7 +86,7 @@ class VolumeRunner(StepsRunner):
         if self.storage not in ("packed", "file"):
             raise ValueError(f"volume storage must be 'packed' or 'file', got {storage!r}")
         if self.storage == "file":  # before the bake: an unwritable folder never costs one
-            problem = self.product.writer.file_problem(obj.name)
+            problem = self.writer.file_problem(obj.name)
             if problem:
                 raise ValueError(problem)
         self.surface_transfer = surface_transfer
@@ -107,8 +112,6 @@ class VolumeRunner(StepsRunner):
                    and o.as_pointer() in vis and o.name not in self._skip for o in self.view_layer.objects)
 
     def _all_steps(self, core_settings):
-        from ..core.jobs import Progress
-
         gather = extract.gather_steps(self.view_layer, log=self.log, pairs=self._pairs,
                                       need_reflector_albedo=core_settings.bounces > 0,
                                       interreflected=core_settings.bounces > 1)
@@ -125,13 +128,12 @@ class VolumeRunner(StepsRunner):
         if not self.inputs:
             raise ValueError("Nothing for the probes to see: no geometry renders in the view layer")
         yield Progress(runner.EXTRACT_SHARE, "prepare", 0, 0.0)
-        from ..core import volume
 
         meshes = [i.mesh_input() for i in self.inputs]
         given = self.surface_transfer
         if callable(given):  # decided on the extracted scene (e.g. the CLI's reuse of a surface bake)
             given = given(self.inputs)
-        self.bake = volume.VolumeBake(meshes, core_settings, self.log, name=self.volume_name,
+        self.bake = core_volume.VolumeBake(meshes, core_settings, self.log, name=self.volume_name,
                                       surface_transfer=given)
         yield from runner.job_steps(self.bake)
 
@@ -146,8 +148,6 @@ class VolumeRunner(StepsRunner):
 
     def finish(self):
         """Write the volume (call once, after the bake completed). Returns ``[volume name]``."""
-        import bpy
-
         if not self.done or self.bake.result is None:
             raise RuntimeError("the bake has not completed")
         obj = bpy.data.objects.get(self.volume_name)
@@ -158,12 +158,7 @@ class VolumeRunner(StepsRunner):
             raise ValueError(f"The volume {obj.name!r} changed during the bake; nothing written (bake again)")
         entry = {"settings": {k: v for k, v in self.settings.items() if k not in ("workers", "chunk_rays")},
                  "excluded": self.excluded, "core": res.metadata}
-        self.product.writer.write(obj, None, res.arrays[res.name], entry, storage=self.storage)
+        self.writer.write(obj, None, res.arrays[res.name], entry, storage=self.storage)
         self.written = [obj.name]
-        try:
-            from .preview import probe_lit
-
-            probe_lit.volume_changed(obj)
-        except ImportError:
-            pass
+        probe_lit.volume_changed(obj)
         return self.written

@@ -8,7 +8,11 @@ from __future__ import annotations
 import json
 import os
 
-from ..core import fileio, sh
+import bpy
+
+from ....core import fileio, sh, texel_exr
+from ...export import Exporter, _stem, lighting_section, safe_name
+from . import writer as texel_writer
 
 FORMAT_NAME = "prt-baker-texel-export"
 FORMAT_VERSION = 1
@@ -16,21 +20,14 @@ FORMAT_VERSION = 1
 
 def texel_arrays(obj, depsgraph=None, writer=None) -> dict:
     """``transfer (H, W, n², 3)`` (object space, row 0 = top), ``coverage`` and the metadata."""
-    from . import products
-
-    w = writer or products.get("sh_transfer_texel").writer
+    w = writer or texel_writer.WRITER
     return {**w.read_arrays(obj), "meta": w.metadata(obj), "sidecar": w.sidecar(obj)}
 
 
 def export(context, objects, filepath: str, *, include_lighting=True, log=None, **_ignored) -> dict:
     """Write the images of the texel-baked objects among ``objects`` next to ``filepath``."""
-    import bpy
 
-    from ..core import texel_exr
-    from . import products
-    from .export import _stem, lighting_section, safe_name
-
-    w = products.get("sh_transfer_texel").writer
+    w = texel_writer.WRITER
     objs = [o for o in objects if w.is_baked(o)]
     if not objs:
         raise ValueError("none of the objects has a PRT texel bake")
@@ -61,7 +58,4 @@ def export(context, objects, filepath: str, *, include_lighting=True, log=None, 
     return index
 
 
-def exporter():
-    from .export import Exporter
-
-    return Exporter("sh_transfer_texel", texel_arrays, export)
+EXPORTER = Exporter("sh_transfer_texel", texel_arrays, export)

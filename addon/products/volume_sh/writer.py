@@ -37,12 +37,16 @@ import datetime
 import json
 import math
 import os
+import shutil
 import tempfile
 
+import bpy
 import numpy as np
 
-from . import metadata, owner
-from .images import ImageWriter, abspath, safe_name
+from ....core import fileio, imageio
+from ...storage import metadata, owner
+from ...storage.images import ImageWriter, abspath, safe_name
+from . import object as volume_object
 
 KIND = "volume_sh"
 IMAGE_PROP = "prt_volume_image"     # object ID property -> the atlas image (holder)
@@ -178,7 +182,6 @@ class VolumeWriter(ImageWriter):
     def image(self, obj):
         """The atlas image ``obj`` points at (owned or not), or None."""
         img = obj.get(IMAGE_PROP) if hasattr(obj, "get") else None
-        import bpy
 
         return img if isinstance(img, bpy.types.Image) else None
 
@@ -186,8 +189,6 @@ class VolumeWriter(ImageWriter):
 
     def stale_reason(self, obj, meta=None, depsgraph=None, topology=None, positions=None) -> str | None:
         """Why the volume bake no longer fits the object, or None (also when not baked)."""
-        from .. import volume_object
-
         meta = self.metadata(obj) if meta is None else meta
         if meta is None:
             return None
@@ -250,9 +251,6 @@ class VolumeWriter(ImageWriter):
         core metadata under ``"core"`` (bounds, resolution, orders, spacing, ...).
         The EXR is encoded and (for ``"file"``) written before anything in Blender changes.
         """
-        import bpy
-
-        from ...core import fileio, imageio
 
         if storage not in ("packed", "file"):
             raise ValueError(f"volume storage must be 'packed' or 'file', got {storage!r}")
@@ -294,8 +292,6 @@ class VolumeWriter(ImageWriter):
                 new.filepath = rel
         finally:
             if tmpdir is not None:
-                import shutil
-
                 shutil.rmtree(tmpdir, ignore_errors=True)
         new[SIDECAR_PROP] = side_json
         # Blender data changes from here on: replace the previous bake of this object only.
@@ -338,8 +334,6 @@ class VolumeWriter(ImageWriter):
                 if img.users > 0:  # a copy still points at it: it becomes the copy's (owner rule 1)
                     owner.unstamp(img, self.kind)
                 elif not keep_image:
-                    import bpy
-
                     self._memo.pop(img.session_uid, None)
                     bpy.data.images.remove(img)
         elif hasattr(obj, "get") and obj.get(IMAGE_PROP, None) is not None:
@@ -361,3 +355,6 @@ def image_sidecar(img) -> dict | None:
         return json.loads(raw)
     except (TypeError, ValueError):
         return None
+
+
+WRITER = VolumeWriter()

@@ -8,9 +8,12 @@ from __future__ import annotations
 import json
 import os
 
+import bpy
 import numpy as np
 
-from ..core import fileio, sh
+from ....core import fileio, imageio, sh, volume_ops
+from ...export import Exporter, _stem, lighting_section, safe_name
+from . import writer as volume_images
 
 FORMAT_NAME = "prt-baker-volume-export"
 FORMAT_VERSION = 1
@@ -18,9 +21,7 @@ FORMAT_VERSION = 1
 
 def volume_arrays(obj, depsgraph=None, writer=None) -> dict:
     """``matrix``, ``validity``, ``valid``, ``offset`` and the bake's metadata of a baked volume."""
-    from . import products
-
-    w = writer or products.get("volume_sh").writer
+    w = writer or volume_images.WRITER
     arrays, side = w.read_arrays(obj)
     return {**arrays, "meta": w.metadata(obj), "sidecar": side}
 
@@ -28,14 +29,8 @@ def volume_arrays(obj, depsgraph=None, writer=None) -> dict:
 def export(context, objects, filepath: str, *, npz: bool = True, atlas: bool = True, include_lighting=True,
            log=None, **_ignored) -> dict:
     """Write the export for the baked volume objects among ``objects``. Returns the sidecar."""
-    import bpy
 
-    from ..core import imageio, volume_ops
-    from . import products
-    from .export import _stem, lighting_section, safe_name
-    from .storage import volume_images
-
-    w = products.get("volume_sh").writer
+    w = volume_images.WRITER
     vols = [o for o in objects if w.is_baked(o)]
     if not vols:
         raise ValueError("none of the objects has a PRT probe-volume bake")
@@ -80,7 +75,4 @@ def export(context, objects, filepath: str, *, npz: bool = True, atlas: bool = T
     return sidecar
 
 
-def exporter():
-    from .export import Exporter
-
-    return Exporter("volume_sh", volume_arrays, export)
+EXPORTER = Exporter("volume_sh", volume_arrays, export)

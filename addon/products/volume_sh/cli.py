@@ -15,7 +15,12 @@ from __future__ import annotations
 
 import dataclasses
 
-from . import volume_object
+import bpy
+
+from . import object as volume_object
+from . import probe_lit
+from . import runner as volume_runner
+from . import writer as volume_writer
 
 
 def add_arguments(p):
@@ -53,8 +58,6 @@ class Plan:
 def prepare(args, context) -> Plan:
     """Check the options against the open file (``ValueError`` with the reason) and mark the
     probe-lit objects as dynamic, so the surface bake leaves them out."""
-    import bpy
-
     plan = Plan(mode=args.probe_lit_mode.upper(), storage=args.volume_storage)
     if args.volume is not None:
         obj = bpy.data.objects.get(args.volume)
@@ -77,9 +80,7 @@ def prepare(args, context) -> Plan:
         if bad:
             raise ValueError("--probe-lit: only mesh objects can be probe-lit: " + "; ".join(bad))
         if plan.volume is None:
-            from . import products
-
-            w = products.get("volume_sh").writer
+            w = volume_writer.WRITER
             baked = [o for o in context.scene.objects if volume_object.is_volume(o) and w.is_baked(o)]
             if len(baked) != 1:
                 raise ValueError("--probe-lit needs --volume (the file has "
@@ -96,8 +97,6 @@ def prepare(args, context) -> Plan:
 
 def volume_settings(plan: Plan, transfer_settings: dict) -> dict:
     """The volume's settings: its object's, with the command's shared options."""
-    from . import volume_runner
-
     t = transfer_settings
     extra = 1 + (int(t.get("bounces") or 0) if t.get("mode") == "interreflected" else 0)
     return volume_runner.settings_from_object(plan.volume, order=t.get("order"), samples=t.get("samples"),
@@ -131,8 +130,6 @@ def reusable_transfer(job, settings: dict, log):
 
 def bake(plan: Plan, context, job, run, info) -> list[str]:
     """Bake the volume (``run(runner)``: the command's blocking driver). Returns the names written."""
-    from . import volume_runner
-
     if plan.volume is None:
         return []
     settings = volume_settings(plan, job.settings if job is not None else {})
@@ -151,13 +148,36 @@ def bake(plan: Plan, context, job, run, info) -> list[str]:
     return written
 
 
-def preview(plan: Plan, context, log) -> list[str]:
+def preview(plan: Plan, context, log, clear_preview=None) -> list[str]:
     """Probe-lit previews for ``--probe-lit`` objects."""
-    from .preview import probe_lit
-
     vol = plan.volume if plan.volume is not None else plan.volume_baked
     out = []
     for o in plan.probe_lit:
-        probe_lit.setup(o, context.scene, vol, plan.mode, log)
+        probe_lit.setup(o, context.scene, vol, plan.mode, log, clear_preview=clear_preview)
         out.append(o.name)
     return out
+
+
+# ---------------------------------------------------------------- the command's stage hooks
+def excluded(plan: Plan) -> list:
+    """Objects no surface bake takes as receivers: the probe-lit (dynamic) ones."""
+    return list(plan.probe_lit)
+
+
+def after_bake(plan: Plan, context, job, run, info) -> list[str]:
+    """After the surface bake: the volume's (``ValueError`` with the reason)."""
+    if plan.volume is None:
+        return []
+    written = bake(plan, context, job, run, info)
+    info(f"baked volume {plan.volume.name}")
+    return written
+
+
+def after_preview(plan: Plan, context, log, clear_preview) -> list[str]:
+    """After the surface previews: the probe-lit ones."""
+    if not plan.probe_lit:
+        return []
+    try:
+        return preview(plan, context, log, clear_preview=clear_preview)
+    except ValueError as ex:
+        raise ValueError(f"probe-lit set-up failed: {ex}") from None

@@ -24,11 +24,9 @@ import datetime
 
 import numpy as np
 
-from ...core import ldprt_attrs
-from . import helpers, metadata, owner
-from .mesh_attributes import (ATTR_DOMAIN, ATTR_TYPE, AttributeWriter, evaluated_vertex_count,
-                              forget_geometry, positions_hash, read_positions, remove_attributes,
-                              restore_color_names)
+from ....core import ldprt_attrs
+from ...storage import helpers, metadata, owner
+from ...storage.mesh_attributes import ATTR_DOMAIN, ATTR_TYPE, AttributeWriter, evaluated_vertex_count, forget_geometry, positions_hash, read_positions, remove_attributes, restore_color_names
 
 KIND = "ldprt"
 UV_NAME = ldprt_attrs.UV_NAME

@@ -14,8 +14,11 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
+from ....core import ldprt
+from ...preview.materials import GROUP_NODE
+from . import writer as texel_images
+
 GROUP_VERSION = 1
-GROUP_NODE = "PRT Preview"
 MONOMIALS = ("xx", "yy", "zz", "xy", "xz", "yz")
 LDPRT_INPUTS = ("A0", "Bx", "By", "Bz") + tuple(f"Q{p}" for p in MONOMIALS)
 
@@ -25,8 +28,6 @@ def ldprt_inputs(L_obj) -> dict:
     ``T_0 = A0``, ``T_1(s) = Σ_i s_i B_i``, ``T_2(s) = Σ_p m_p(s) Q_p`` on the unit sphere, where
     ``T_l(s) = c_l Σ_m L_lm Y_lm(s)`` (``core.ldprt.band_lighting``); exact (the band-l functions
     are homogeneous polynomials of degree l on the sphere), solved by least squares."""
-    from ...core import ldprt
-
     L = np.zeros((9, 3))
     L[: min(9, len(L_obj))] = np.asarray(L_obj, dtype=np.float64)[:9]
     rng = np.random.default_rng(0)
@@ -56,8 +57,6 @@ class TexelGroup:
 
     @staticmethod
     def group_name(obj_name: str) -> str:
-        from ..storage import texel_images
-
         return texel_images.group_name(obj_name)
 
     @staticmethod

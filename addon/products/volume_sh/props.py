@@ -9,8 +9,10 @@
 """
 import bpy
 
-from ..core import volume
-from . import settings_props
+from ....core import volume
+from ... import settings_props
+from . import object as volume_object
+from . import probe_lit
 
 STORAGE_ITEMS = (
     ("PACKED", "Packed", "Pack the probe atlas (EXR + sidecar) into the .blend file"),
@@ -26,18 +28,14 @@ PROBE_MODE_ITEMS = (
 
 
 def _is_volume(self, obj):
-    from . import volume_object
-
     return volume_object.is_volume(obj)
 
 
 def _viz_changed(self, context):
-    from .preview import probe_lit, probe_viz
-
     probe_lit.forget_users()  # Show Probes changes which volumes the handler looks at
     obj = self.id_data
     try:
-        probe_viz.update(obj)
+        probe_lit.update_display(obj)
     except (ValueError, ReferenceError):
         pass
 

@@ -22,29 +22,30 @@ import dataclasses
 import time
 import types
 
+import bmesh
 import bpy
 import numpy as np
 
-from ..core import ldprt as core_ldprt
-from ..core import tangents
-from ..core.jobs import Progress
-from . import extract
-from .modal import StepsRunner
-from .storage import ldprt as storage
-from .storage import metadata
+from ....core import frames, sh, tangents, transfer
+from ....core import ldprt as core_ldprt
+from ....core.jobs import Progress
+from ....core.log import Log
+from ....core.version import VERSION
+from ... import extract
+from ...modal import StepsRunner
+from ...runner import _workers as w
+from ...storage import metadata
+from ..sh_transfer import writer as transfer_writer
+from . import writer as storage
 
 WRITER = storage.WRITER
 
 
 def _transfer_writer():
-    from . import products
-
-    return products.get("sh_transfer").writer
+    return transfer_writer.WRITER
 
 
 def _workers() -> int:
-    from .runner import _workers as w
-
     return w()
 
 
@@ -83,7 +84,6 @@ def mesh_frames(mesh, uv_name: str) -> tangents.Frames:
         raise ValueError(f"the evaluated mesh has no UV map {uv_name!r} (a modifier drops it?)")
     totals, _ = _polygon_arrays(mesh)
     if len(totals) and totals.max() > 4:           # calc_tangents takes triangles and quads only
-        import bmesh
 
         bm = bmesh.new()
         bm.from_mesh(mesh)
@@ -138,8 +138,6 @@ class FitInput:
 
     def object_transfer(self) -> np.ndarray:
         """The transfer in the object's frame (what the normal fallback refits)."""
-        from ..core import frames, transfer
-
         if frames.is_identity(self.R):
             return np.asarray(self.transfer)
         return transfer.to_object_space({"transfer": self.transfer}, self.R)["transfer"]
@@ -239,9 +237,6 @@ def _summary(error):
 def commit(prepared, result, settings, log) -> list[str]:
     """Write every prepared object's lobes (``result``: a ``core.ldprt.FitJob`` result keyed by
     object name, in each fit's frame). Returns the names written."""
-    from ..core import sh
-    from ..core.version import VERSION
-
     written = []
     for p in prepared:
         arrays = result.arrays[p.fit.name]
@@ -276,7 +271,7 @@ def commit(prepared, result, settings, log) -> list[str]:
 
 
 # ---------------------------------------------------------------- the fit jobs
-class FitJobs:
+class FitsByOrder:
     """One ``core.ldprt.FitJob`` per transfer order (a FitJob takes one order), run one after
     the other; ``result.arrays`` holds every object's arrays once all have finished."""
 
@@ -327,8 +322,6 @@ class FitRunner(StepsRunner):
     LABEL = "LDPRT fit"
 
     def __init__(self, objects, lobes: int, iterations: int | None = None, log=None):
-        from ..core.log import Log
-
         self.t0 = time.perf_counter()
         self.log = log if log is not None else Log()
         self.settings = check_lobes(lobes, iterations)
@@ -336,7 +329,7 @@ class FitRunner(StepsRunner):
         self.fits = [stored_transfer_input(o, depsgraph) for o in objects]
         if not self.fits:
             raise ValueError("no object to fit LDPRT to (select objects with a PRT transfer bake)")
-        self.job = FitJobs(self.fits, self.settings)
+        self.job = FitsByOrder(self.fits, self.settings)
         self._steps = self.job.steps()
         self.progress = None
         self.done = False
@@ -363,8 +356,6 @@ class FitRunner(StepsRunner):
 # ---------------------------------------------------------------- inside a bake (addon/runner.py)
 def bake_fit_inputs(inputs, result) -> list[FitInput]:
     """:class:`FitInput` s of a finished transfer bake's receivers (world-frame transfer)."""
-    from ..core import frames
-
     out = []
     arrays = result.array("transfer")
     for inp in inputs:
@@ -378,7 +369,7 @@ def bake_fit_inputs(inputs, result) -> list[FitInput]:
 
 def fit_steps(fits, settings):
     """The FitJob of a bake's receivers and its steps (``Progress``)."""
-    job = FitJobs(fits, settings)
+    job = FitsByOrder(fits, settings)
     return job, job.steps()
 
 

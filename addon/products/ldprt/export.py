@@ -1,4 +1,5 @@
-"""LDPRT's part of ``prt.export_bake`` (``addon/export.py`` calls :func:`add_to_export`).
+"""LDPRT's part of ``prt.export_bake``: a section of the transfer's export
+(:func:`addon.export.export_products` hands :data:`EXPORTER` to it; it calls :func:`add_to_export`).
 
 For every exported object with an LDPRT fit of its own:
 
@@ -19,23 +20,22 @@ import os
 
 import numpy as np
 
-from ..core import fileio, ldprt_attrs
-from ..core import ldprt as core_ldprt
+from ....core import fileio, ldprt_attrs, tangents
+from ....core import ldprt as core_ldprt
+from ...export import Exporter
+from ...storage.writer import stores_baked
+from . import fit as ldprt
+from . import writer as ldprt_writer
 
 KIND = "ldprt"
 
 
 def _writer():
-    from . import products
-
-    return products.get(KIND).writer
+    return ldprt_writer.WRITER
 
 
 def object_arrays(obj, depsgraph, writer=None) -> dict:
     """The stored lobes of ``obj`` plus their object-space axes in the evaluated mesh's frames."""
-    from ..core import tangents
-    from . import ldprt
-
     writer = writer or _writer()
     data = writer.read(obj)
     meta = writer.metadata(obj) or {}
@@ -76,12 +76,10 @@ def section() -> dict:
 def add_to_export(context, objects, entries, stem: str, npz: bool, log=None) -> dict | None:
     """Write the LDPRT npz files and extend the sidecar ``entries`` (in ``objects`` order).
     Returns the top-level section, or None when no object has LDPRT."""
-    from . import products
-
     depsgraph = context.evaluated_depsgraph_get()
     any_ldprt = False
     for obj, entry in zip(objects, entries):
-        if not products.is_baked(obj, KIND):
+        if not stores_baked(_writer(), obj):
             continue
         data = object_arrays(obj, depsgraph)
         order, lobes = data["order"], data["lobes"]
@@ -111,7 +109,5 @@ def add_to_export(context, objects, entries, stem: str, npz: bool, log=None) -> 
     return section()
 
 
-def exporter():
-    from . import export
-
-    return export.Exporter(KIND, object_arrays, export.export)
+# LDPRT lobes travel inside the transfer export (a sidecar section and glTF tangents).
+EXPORTER = Exporter(KIND, object_arrays, section_of="sh_transfer", add_section=add_to_export, gltf_tangents=True)
