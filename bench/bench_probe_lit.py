@@ -30,8 +30,8 @@ def main(n=32):
     import importlib
 
     products = importlib.import_module(base + ".addon.products")
-    vo = importlib.import_module(base + ".addon.volume_object")
-    pl = importlib.import_module(base + ".addon.preview.probe_lit")
+    vo = importlib.import_module(base + ".addon.products.volume_sh.object")
+    pl = importlib.import_module(base + ".addon.products.volume_sh.probe_lit")
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
     vol = vo.add(bpy.context, "Volume", scale=(4, 4, 2), resolution=(n, n, n))
