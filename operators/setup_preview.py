@@ -21,10 +21,8 @@ class PRT_OT_setup_preview(bpy.types.Operator):
     product: bpy.props.EnumProperty(
         name="Product", default="AUTO",
         items=(("AUTO", "Auto", "The texel images where the object has a texel bake, else LDPRT where it "
-                                "has an LDPRT fit (it follows deformation), else the PRT transfer"),
-               ("sh_transfer", "PRT Transfer", "Relight the per-vertex SH transfer"),
-               ("ldprt", "LDPRT", "Relight the LDPRT lobes (axes follow deformation)"),
-               ("sh_transfer_texel", "PRT Texels", "Relight the texel bake's coefficient images (through its UV map)")))
+                                "has an LDPRT fit (it follows deformation), else the PRT transfer"),)
+        + tuple((k, *g.MENU) for k, g in products.GROUPS.items() if getattr(g, "previews_baked_object", True)))
 
     @classmethod
     def poll(cls, context):

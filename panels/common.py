@@ -107,7 +107,7 @@ def draw_object_status(layout, obj):
     col.use_property_split = True
     col.use_property_decorate = False
     col.prop(obj.prt, "role")
-    baked = [k for k in products.baked_kinds(obj) if k != "ldprt"]  # LDPRT: shown with its transfer
+    baked = [k for k in products.baked_kinds(obj) if products.get(k).shown_with is None]
     if not baked:
         st = products.status(obj)
         col.label(text=st.text, icon="DOT")
@@ -126,8 +126,9 @@ def draw_object_status(layout, obj):
         col = layout.column(align=True)
         for line in st.details:
             col.label(text=line)
-        if kind == products.DEFAULT_KIND:
-            lst = products.status(obj, "ldprt")            # LDPRT lobes fitted to the transfer
+        for sub in [p for p in products.PRODUCTS.values() if p.shown_with == kind]:   # LDPRT: with the transfer
+            lst = products.status(obj, sub.kind)
+            name = sub.preview.MENU[0]
             if lst.baked:
-                layout.label(text=("LDPRT stale: " + lst.stale) if lst.stale else "LDPRT " + lst.text[len("Baked: "):],
+                layout.label(text=(f"{name} stale: " + lst.stale) if lst.stale else f"{name} " + lst.text[len("Baked: "):],
                              icon="ERROR" if lst.stale else "NORMALS_VERTEX_FACE")

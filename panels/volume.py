@@ -8,8 +8,7 @@ from . import common
 
 
 def _summary(meta) -> str:
-    res = "×".join(str(v) for v in meta.get("resolution", ()))
-    return (f"{res} probes, {meta.get('order', 0) ** 2}×{meta.get('order_in', 0) ** 2} matrices, "
+    return (f"{volume_object.probes_text(meta.get('resolution', ()))}, {meta.get('order', 0) ** 2}×{meta.get('order_in', 0) ** 2} matrices, "
             f"{meta.get('probes_invalid', 0)} invalid")
 
 
@@ -30,7 +29,7 @@ def draw_volume(layout, context, obj):
         col.prop(s, name)
     try:
         bounds, res = volume_object.grid(obj)
-        col.label(text=f"{res[0]}×{res[1]}×{res[2]} probes (EEVEE's sample positions)", icon="LIGHTPROBE_VOLUME")
+        col.label(text=f"{volume_object.probes_text(res)} (EEVEE's sample positions)", icon="LIGHTPROBE_VOLUME")
     except ValueError as ex:
         col.label(text=str(ex), icon="ERROR")
     running = common.draw_progress(layout, context)

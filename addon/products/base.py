@@ -33,6 +33,7 @@ class BlenderProduct:
     details: Callable | None = None   # (metadata entry) -> status lines (None: the vertex products')
     before_save: Callable | None = None   # () -> None, before a .blend is saved (pack images)
     forget: Callable | None = None        # () -> None, drop memory-only caches (loads, undo)
+    shown_with: str | None = None   # the product whose status row shows this one's (LDPRT: the transfer's)
     modules: tuple = ()      # its modules with register()/unregister() (addon/registration.py)
     cli: object = None       # its command-line stage (addon/cli.py: add_arguments, check, ...)
 

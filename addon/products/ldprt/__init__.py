@@ -41,6 +41,7 @@ PRODUCT = BlenderProduct(
     entry=entry,
     summary=summary,
     cli=cli,
+    shown_with="sh_transfer",   # lobes fitted to the transfer: one status row
     before_save=band_images.pack,
     forget=band_images.forget,
 )

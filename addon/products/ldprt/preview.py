@@ -36,6 +36,7 @@ TANGENT_ATTRIBUTES = 1     # what EEVEE counts for the Normal Map's tangent (mea
 
 class LdprtGroup:
     kind = "ldprt"
+    MENU = ("LDPRT", "Relight the LDPRT lobes (axes follow deformation)")
     preview_priority = 1     # an object with LDPRT and transfer previews LDPRT
 
     @staticmethod

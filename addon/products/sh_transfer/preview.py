@@ -103,6 +103,7 @@ class _Net:
 
 class TransferGroup:
     kind = "sh_transfer"
+    MENU = ("PRT Transfer", "Relight the per-vertex SH transfer")   # Set Up Preview's Product choice
     world_frame = True        # the lighting is rotated per object in the shader (no per-object writes)
     max_order = rotation.MAX_ORDER
 

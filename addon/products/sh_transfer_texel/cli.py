@@ -9,10 +9,12 @@ usage errors, exit code 2); a missing UV map is found once it is open (exit code
 """
 from __future__ import annotations
 
+from ....core import settings as core_settings
 from ....core import texel, texels
 from . import runner as texel_runner
 
 TARGET = "image"          # --target image: the surface bake goes into images (addon/cli.py)
+OPTIONS = ("resolution", "margin", "supersample", "cage")   # the texel FIELDS offered here
 
 
 def _field(name):
@@ -27,17 +29,15 @@ def add_arguments(p):
     g = p.add_argument_group("texel bake (--target image: float images over a UV map, sh_transfer_texel)")
     g.add_argument("--uv", metavar="UVMAP", default="",
                    help="UV map to bake into (default: each object's render-active UV map)")
-    g.add_argument("--resolution", type=int, default=None,
-                   help=f"image width and height in texels, 1..{texels.MAX_RESOLUTION} (default {_RESOLUTION.default})")
-    g.add_argument("--margin", type=int, default=None,
-                   help=f"texels filled around each UV chart (default {_field('margin').default})")
-    g.add_argument("--supersample", type=int, default=None,
-                   help=f"s x s sample positions per texel, 1..{texels.MAX_SUPERSAMPLE} (default "
-                        f"{_field('supersample').default})")
+    # --resolution, --margin, --supersample, --cage: from core.texel.FIELDS (its defaults and limits)
+    core_settings.add_arguments(g, [_field(n) for n in OPTIONS], keep_defaults=False)
+    for action in g._group_actions:
+        if action.dest == "resolution":
+            action.help = f"image width and height in texels, 1..{texels.MAX_RESOLUTION} (default {_RESOLUTION.default})"
+        elif action.dest == "supersample":
+            action.help = f"{_field('supersample').description}, 1..{texels.MAX_SUPERSAMPLE} (default 1)"
     g.add_argument("--selected-to-active", metavar="HIGH[,HIGH2]", default=None,
                    help="bake these high-poly objects onto the one --objects low-poly (it leaves the scene)")
-    g.add_argument("--cage", type=float, default=None,
-                   help="Selected to Active: search distance along +/- the low-poly normal (world units)")
     g.add_argument("--texel-storage", choices=("packed", "file"), default="packed",
                    help="pack the OpenEXR images into the .blend (default) or write them (+ JSON sidecar) "
                         "to //prt_texels/ next to the file")

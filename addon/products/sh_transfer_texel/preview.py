@@ -48,6 +48,7 @@ def ldprt_inputs(L_obj) -> dict:
 
 class TexelGroup:
     kind = "sh_transfer_texel"
+    MENU = ("PRT Texels", "Relight the texel bake's coefficient images (through its UV map)")
     preview_priority = 2      # an object with a texel bake previews it (over vertex transfer / LDPRT)
     nodes_only = True         # no CPU fallback: the data is in images, not vertex attributes
 

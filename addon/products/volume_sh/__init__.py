@@ -11,6 +11,7 @@ from __future__ import annotations
 from ....core import volume
 from ..base import BlenderProduct
 from . import cli, export, preview, probe_lit, props, writer
+from . import object as volume_object
 
 
 def make_job(meshes, settings, log):
@@ -22,8 +23,7 @@ def entry(inp, result, settings) -> dict:
 
 
 def summary(meta) -> str:
-    res = "×".join(str(v) for v in meta.get("resolution", ()))
-    return f"{res} probes, order {meta.get('order')}×{meta.get('order_in')}, {meta.get('probes_invalid', 0)} invalid"
+    return f"{volume_object.probes_text(meta.get('resolution', ()))}, order {meta.get('order')}×{meta.get('order_in')}, {meta.get('probes_invalid', 0)} invalid"
 
 
 def details(meta) -> list:

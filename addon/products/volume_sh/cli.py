@@ -17,6 +17,8 @@ import dataclasses
 
 import bpy
 
+from ....core import settings as core_settings
+from ....core import volume as core_volume
 from . import object as volume_object
 from . import probe_lit
 from . import runner as volume_runner
@@ -32,11 +34,14 @@ def add_arguments(p):
                         "needs --volume or a baked volume in the file)")
     g.add_argument("--probe-lit-mode", choices=("object", "pixel"), default="object",
                    help="probe-lit shading: per object (origin + gradient, default) or per pixel (atlas)")
-    g.add_argument("--order-in", type=int, default=None,
-                   help="lighting order of the volume's matrices (default: the volume object's, 5)")
-    g.add_argument("--surface-samples", type=int, default=None,
-                   help="rays per surface vertex of the volume's own surface bake (when it cannot reuse "
-                        "the surfaces' bake)")
+    # --order-in, --surface-samples: from core.volume.FIELDS (the volume object's values are the defaults)
+    core_settings.add_arguments(g, [f for f in core_volume.FIELDS if f.name in ("order_in", "surface_samples")],
+                                keep_defaults=False)
+    for action in g._group_actions:
+        if action.dest == "order_in":
+            action.help = "lighting order of the volume's matrices (default: the volume object's, 5)"
+        elif action.dest == "surface_samples":
+            action.help = "rays per surface vertex of the volume's own surface bake (when it cannot reuse the surfaces' bake)"
     g.add_argument("--volume-storage", choices=("packed", "file"), default="packed",
                    help="pack the probe atlas into the .blend (default) or write it next to the saved file")
 
@@ -138,8 +143,8 @@ def bake(plan: Plan, context, job, run, info) -> list[str]:
         pick = reusable_transfer(job, r.settings, r.log)
         if pick is not None:
             r.surface_transfer = pick
-    info(f"baking volume {plan.volume.name}: {'×'.join(map(str, volume_object.resolution(plan.volume)))} "
-         f"probes, order {r.settings['order']}×{r.settings['order_in']}, {r.settings['samples']} rays, "
+    info(f"baking volume {plan.volume.name}: {volume_object.probes_text(volume_object.resolution(plan.volume))}"
+         f", order {r.settings['order']}×{r.settings['order_in']}, {r.settings['samples']} rays, "
          f"bounces {r.settings['bounces']}")
     run(r)
     written = r.finish()

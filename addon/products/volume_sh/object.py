@@ -57,6 +57,11 @@ def resolution(obj) -> tuple[int, int, int]:
     raise ValueError(f"{obj.name!r}: cannot read the Light Probe Volume's resolution")
 
 
+def probes_text(res) -> str:
+    """``"4×4×4 probes"``: the one spelling of a grid in messages and panels."""
+    return "×".join(str(int(v)) for v in res) + " probes"
+
+
 def sample_local(res) -> np.ndarray:
     """``(3,)`` local coordinate of the last sample per axis: ``(N − 1)/(N + 1)``."""
     n = np.asarray(res, dtype=np.float64)

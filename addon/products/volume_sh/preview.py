@@ -244,6 +244,7 @@ class ProbeLitGroup:
     """
 
     kind = "volume_sh"
+    MENU = ("PRT Probe Lit", "Light other objects from the baked probes")
     previews_baked_object = False  # preview.product_of skips it for the volume object itself
 
     @staticmethod

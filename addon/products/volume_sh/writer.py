@@ -112,7 +112,7 @@ def unpack(img: np.ndarray, resolution, order: int, order_in: int) -> dict:
     a = np.asarray(img)[..., :3]
     if a.shape[:2] != (R * ny, C * nx):
         raise ValueError(f"probe atlas is {a.shape[1]}×{a.shape[0]} pixels, expected {C * nx}×{R * ny} for "
-                         f"{nx}×{ny}×{nz} probes at orders {order}×{order_in}")
+                         f"{volume_object.probes_text((nx, ny, nz))} at orders {order}×{order_in}")
     tiles = a.reshape(R, ny, C, nx, 3).transpose(0, 2, 1, 3, 4).reshape(R * C, ny, nx, 3)[: L * nz]
     layers = tiles.reshape(L, nz, ny, nx, 3).transpose(0, 3, 2, 1, 4)  # (L, nx, ny, nz, 3)
     M = layers[: no * ni].transpose(1, 2, 3, 0, 4).reshape(nx, ny, nz, no, ni, 3)
