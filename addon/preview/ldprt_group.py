@@ -8,7 +8,8 @@ Per lobe k the group reads the attributes ``_prt_ldprt_{k}_{j}`` (``core/ldprt_a
 2. per band l an **Environment Texture** (equirect, Linear: Blender samples it without
    mipmaps, so the u seam of the mapping shows no artefact) of band image l
    (:mod:`.band_images`) at that axis with its latitude scaled by 32/34, which puts the
-   lookup inside the band image's rows across the poles: ``T_l(s_k)`` RGB, times the band's
+   lookup inside the band image's rows across the poles (and nudged 1e-6 off the x = 0 / y = 0
+   planes, where EEVEE's lookup is wrong: :data:`AXIS_BIAS`): ``T_l(s_k)`` RGB, times the band's
    RGB coefficient ``z_kl`` (xyz of ``_prt_ldprt_{k}_{l}``);
 
 and outputs ``Radiance = Σ_k Σ_l z_kl T_l(s_k)``. The lighting lives in the shared band images
@@ -27,7 +28,10 @@ import numpy as np
 from ...core import ldprt_attrs
 from . import band_images
 
-GROUP_VERSION = 2
+GROUP_VERSION = 3          # 3: the lookup direction is kept off the x = 0 / y = 0 planes
+# A 1e-6 rad turn of the lookup direction (1e-5 of a band texel): enough to keep EEVEE's
+# Environment Texture off its wrong answer for an exactly zero x or y component, invisible else.
+AXIS_BIAS = 1e-6
 TANGENT_ATTRIBUTES = 1     # what EEVEE counts for the Normal Map's tangent (measured)
 
 
@@ -138,10 +142,15 @@ class LdprtGroup:
             c = math_node("COSINE", lat, None, (0, y0 - 100))
             dirn = nodes.new("ShaderNodeCombineXYZ")
             dirn.location = (300, y0)
-            # Math Divide is safe (0 for a zero divisor): at a pole the azimuth does not matter
-            links.new(math_node("MULTIPLY", c, math_node("DIVIDE", x, rho, (0, y0 + 100)), (150, y0 + 100)),
+            # Math Divide is safe (0 for a zero divisor): at a pole the azimuth does not matter.
+            # AXIS_BIAS keeps the lookup direction off the planes x = 0 and y = 0: EEVEE's
+            # Environment Texture returns wrong texels (band 1: 0) for a direction with an exactly
+            # zero x or y (measured, bpy 5.2), which is every axis-aligned face and the pole.
+            links.new(math_node("ADD", math_node("MULTIPLY", c, math_node("DIVIDE", x, rho, (0, y0 + 100)),
+                                                 (150, y0 + 100)), AXIS_BIAS, (220, y0 + 100)),
                       dirn.inputs[0])
-            links.new(math_node("MULTIPLY", c, math_node("DIVIDE", yy, rho, (0, y0)), (150, y0)), dirn.inputs[1])
+            links.new(math_node("ADD", math_node("MULTIPLY", c, math_node("DIVIDE", yy, rho, (0, y0)), (150, y0)),
+                                AXIS_BIAS, (220, y0)), dirn.inputs[1])
             links.new(math_node("SINE", lat, None, (150, y0 - 200)), dirn.inputs[2])
             for l in range(order):
                 tex = nodes.new("ShaderNodeTexEnvironment")
