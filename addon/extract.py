@@ -811,6 +811,15 @@ def sample_bilinear(rgb, uv):
     return (top * (1 - fy) + bot * fy).astype(np.float32)
 
 
+def artist_material(mat):
+    """The artist's material behind ``mat``: a PRT preview material stands for the slot's
+    original (``prt_original``; None where setup added the slot), so a bake under a preview
+    reads the albedo the artist set, never our Emission mix."""
+    from .preview import materials
+
+    return mat.get("prt_original") if materials.is_preview_material(mat) else mat
+
+
 def vertex_albedo(ev_obj, mesh, log=None) -> np.ndarray:
     """Per-vertex linear albedo ``(V, 3) float32`` in [0, 1], averaged over corners."""
     v = len(mesh.vertices)
@@ -828,7 +837,7 @@ def vertex_albedo(ev_obj, mesh, log=None) -> np.ndarray:
     image_cache = {}
     for mi in used:
         mi = int(mi)
-        mat = slots[mi].material if 0 <= mi < len(slots) else None
+        mat = artist_material(slots[mi].material) if 0 <= mi < len(slots) else None
         sel = corner_mat == mi
         src = material_albedo_source(mat)
         kind = src[0]
