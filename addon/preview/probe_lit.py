@@ -330,9 +330,32 @@ def _volume_cleared(vol_obj) -> bool:
     try:
         from .. import volume_object
 
-        return volume_object.is_volume(vol_obj) and _writer().metadata(vol_obj) is None
+        return (_volume_deleted(vol_obj)
+                or (volume_object.is_volume(vol_obj) and _writer().metadata(vol_obj) is None))
     except ReferenceError:
         return True
+
+
+def _volume_deleted(vol_obj) -> bool:
+    """Deleted with X (``object.delete``): unlinked from every scene, alive only through the
+    ``prt_probe.volume`` pointers (which would keep it and its atlas in the saved file)."""
+    return not vol_obj.users_scene
+
+
+def _drop_deleted_volume(vol_obj):
+    """Forget a deleted volume: its memory state, its per-pixel group and atlas image (once no
+    material uses the group) and its probe display; the pointers to it are cleared by the caller."""
+    import bpy
+
+    _volumes.pop(vol_obj.session_uid, None)
+    name = vol_obj.name
+    ng = bpy.data.node_groups.get(probe_lit_group.PIXEL_PREFIX + name)
+    if ng is not None and ng.users == 0:
+        bpy.data.node_groups.remove(ng)
+    img = bpy.data.images.get(ATLAS_PREFIX + name)
+    if img is not None and img.users == 0:
+        bpy.data.images.remove(img)
+    probe_viz.remove(vol_obj)
 
 
 def has_targets(scene) -> bool:
@@ -382,14 +405,22 @@ def _sync(scene, depsgraph, force, result):
     if not targets and not displays:
         return
     gone = [o for o in targets if _volume_cleared(o.prt_probe.volume)]
+    deleted = []
     for obj in gone:  # its volume's bake was cleared (or the volume deleted): no light to show
         vol = obj.prt_probe.volume
         remove(obj, keep_mode=True)
+        if vol is not None and _volume_deleted(vol):
+            obj.prt_probe.volume = None        # let go: the deleted volume is not saved
+            if vol not in deleted:
+                deleted.append(vol)
+            vol = None
         obj.prt_probe.note = (f"removed: volume {vol.name!r} has no bake any more (bake it and set up "
                               "the probe lighting again)" if vol is not None else
                               "removed: its volume was deleted")
         _log.info("PRT probe lit: %s: %s", obj.name, obj.prt_probe.note)
         result["objects"].append(obj.name)
+    for vol in deleted:
+        _drop_deleted_volume(vol)
     if gone:
         targets, displays = _probe_users(scene)
     L = _scene_lighting(scene, depsgraph)
