@@ -313,6 +313,32 @@ def status(obj, kind: str = DEFAULT_KIND) -> Status:
     return Status(True, reason, text, details)
 
 
+def primary_kind(obj) -> str | None:
+    """The product that speaks for ``obj`` (``obj.prt.status``): the one its preview shows
+    (texel images over LDPRT over the transfer it was fitted to; a probe volume's own bake),
+    or None when it holds no bake of its own."""
+    baked = [k for k in baked_kinds(obj) if is_baked(obj, k)]
+    if not baked:
+        return None
+    return max(baked, key=lambda k: getattr(groups.GROUPS.get(k), "preview_priority", 0))  # ties: registry order
+
+
+def object_status(obj) -> Status:
+    """One status for the whole object (``obj.prt.status``, ``baked``, ``stale``): its primary
+    product's (:func:`primary_kind`), so a posed LDPRT character is not "Stale" because the
+    transfer under its lobes was frozen in the rest pose, and a baked volume is baked."""
+    kind = primary_kind(obj)
+    if kind is None:   # not baked: the reason of the first product whose metadata it carries
+        kind = next((k for k, p in PRODUCTS.items() if _stores_on(p.writer, obj) and p.writer.metadata(obj)),
+                    DEFAULT_KIND)
+        return status(obj, kind)
+    st = status(obj, kind)
+    others = [get(k).label for k in baked_kinds(obj) if k != kind and is_baked(obj, k)]
+    if others:
+        st.details = list(st.details) + [f"Also baked: {', '.join(others)}"]
+    return st
+
+
 # ---------------------------------------------------------------- writing a result
 def write_result(product: BlenderProduct, inputs, result, settings: dict, log) -> list[str]:
     """Store each receiver's arrays (object space) + metadata. Returns the object names written.
@@ -374,6 +400,9 @@ def after_load(data):
     triples = [t for obj in data.objects if obj.library is None and metadata.has_any(obj)
                for t in _holders(obj)]
     owner.restamp(triples)
+    from .storage import helpers
+
+    helpers.drop_dead_helpers(data)   # files saved before deleted owners let go of theirs
 
 
 def before_save(data):
@@ -382,6 +411,9 @@ def before_save(data):
     current pixels."""
     owner.refresh_names(data)
     from .preview import band_images, sh_image
+    from .storage import helpers
+
+    helpers.drop_dead_helpers(data)   # a helper read only by deleted objects is not saved
 
     band_images.pack()
     sh_image.pack()

@@ -4,7 +4,8 @@
   field table (``core.transfer.FIELDS`` via :mod:`.settings_props`): order, samples, mode,
   bounces, sampling, seed. Enum identifiers are the core values upper-cased.
 - ``object.prt`` (:class:`PRT_PG_object`): the object's role in a bake, plus read-only status
-  (``baked``, ``stale``, ``status``) from :func:`addon.products.status`, never saved as state.
+  (``baked``, ``stale``, ``status``) from :func:`addon.products.object_status` (the product
+  its preview shows), never saved as state.
 - ``window_manager.prt_progress`` (:class:`PRT_PG_progress`): progress of the bake running in
   the UI, for the panels' progress bar. Runtime display only: the bake state itself lives in
   the modal operator, never in saved scene or object properties.
@@ -26,7 +27,7 @@ ROLE_ITEMS = (
 def _status(self):
     from . import products
 
-    return products.status(self.id_data)
+    return products.object_status(self.id_data)
 
 
 class PRT_PG_settings(bpy.types.PropertyGroup):
@@ -38,7 +39,7 @@ class PRT_PG_object(bpy.types.PropertyGroup):
         name="PRT Role", items=ROLE_ITEMS, default="AUTO",
         description="How this object takes part in a PRT transfer bake")
     baked: bpy.props.BoolProperty(name="Baked", get=lambda self: _status(self).baked,
-                                  description="The object holds a PRT transfer bake of its own")
+                                  description="The object holds a PRT bake of its own (any product)")
     stale: bpy.props.BoolProperty(
         name="Stale", get=lambda self: bool(_status(self).stale),
         description="The object's evaluated mesh no longer matches its bake (re-bake it)")

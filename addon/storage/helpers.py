@@ -125,6 +125,40 @@ def remove_helper(helper) -> bool:
     return True
 
 
+def drop_dead_helpers(data) -> list[str]:
+    """Remove the helpers no living object reads any more; returns their names.
+
+    A helper has a fake user (it is in no collection), so it would outlive its owner: an owner
+    deleted with X (``object.delete``) is only unlinked, its copy modifier still points at the
+    helper, and the file would keep ``.prt_<name>`` through every save, reload and recursive
+    orphan purge. An object with no users is not saved by Blender; a helper read only by such
+    objects (or by none) goes with them (called before every save and after every load)."""
+    readers: dict = {}
+    for ob in data.objects:
+        if ob.type != "MESH" or ob.library is not None:
+            continue
+        for mod in ob.modifiers:
+            if mod.type == "NODES" and is_copy_modifier(mod):
+                src = source_of(mod)
+                if src is not None and is_helper(src):
+                    readers.setdefault(src.name, []).append((ob, mod))
+    gone = []
+    for helper in [o for o in data.objects if is_helper(o) and o.library is None and o.use_fake_user]:
+        users = readers.get(helper.name, [])
+        if any(ob.users > 0 or ob.use_fake_user for ob, _mod in users):
+            continue
+        for _ob, mod in users:               # deleted readers: give the helper's users back
+            key = object_socket(mod.node_group)
+            if key is not None:
+                set_input(mod, key, None)
+        name, mesh = helper.name, helper.data
+        data.objects.remove(helper)
+        if mesh is not None and mesh.users == 0:
+            data.meshes.remove(mesh)
+        gone.append(name)
+    return gone
+
+
 # ---------------------------------------------------------------- the copy group
 def copy_group(names, label: str):
     """The shared Geometry Nodes group copying the POINT ``FLOAT_COLOR`` attributes ``names``
