@@ -162,7 +162,28 @@ def remove(obj) -> bool:
             cpu.remove_radiance(obj, p.writer)
     if hasattr(obj, "prt_preview"):
         obj.prt_preview.active = False
+    if had:
+        drop_unused_shared()
     return had
+
+
+SHARED_GROUP_PREFIXES = ("PRT Preview (order ", "PRT LDPRT (order ")   # shared by every object
+
+
+def drop_unused_shared():
+    """Remove the shared preview groups no material uses any more, then the lighting images
+    (``.PRT LDPRT T*``, ``.PRT SH Lighting``) no group uses: a group of 0 users is not saved but
+    keeps its images in the file, and re-fits at other lobe counts left one group per count."""
+    import bpy
+
+    from . import band_images, sh_image
+
+    for ng in [g for g in bpy.data.node_groups if g.users == 0 and g.library is None
+               and g.get("prt_order") is not None and g.name.startswith(SHARED_GROUP_PREFIXES)]:
+        bpy.data.node_groups.remove(ng)
+    for img in [i for i in bpy.data.images if i.users == 0 and i.library is None
+                and (i.get(band_images.TAG) is not None or i.get(sh_image.TAG) is not None)]:
+        bpy.data.images.remove(img)
 
 
 def clear_memo():
