@@ -142,7 +142,8 @@ def export_gltf(context, objects, path: str, fmt: str = "GLTF_SEPARATE", materia
     if not vertex_colors:
         opts.update(export_vertex_color="NONE", export_active_vertex_color_when_no_material=False)
     with fileio.staged_dir(os.path.dirname(path) or ".") as stage, \
-            _selection(context, objects), original_materials(objects):
+            _selection(context, objects), original_materials(objects), \
+            _ngons_triangulated(context, objects if tangents else ()):
         res = bpy.ops.export_scene.gltf(
             filepath=os.path.join(stage, os.path.basename(path)), export_format=fmt, use_selection=True,
             export_materials=materials, export_tangents=bool(tangents),
@@ -150,6 +151,42 @@ def export_gltf(context, objects, path: str, fmt: str = "GLTF_SEPARATE", materia
         if "FINISHED" not in res:  # inside the stage: a failed export moves nothing into place
             raise RuntimeError(f"glTF export failed: {res}")
     return path
+
+
+TRIANGULATE_MODIFIER = "PRT Export Triangulate"
+
+
+@contextlib.contextmanager
+def _ngons_triangulated(context, objects):
+    """For one glTF export with tangents: a temporary Triangulate modifier (n-gons only, custom
+    normals kept) on every object whose evaluated mesh has n-gons, removed afterwards also when
+    the export fails. Blender's exporter computes no tangents for n-gons ("Could not calculate
+    tangents") and writes none, so an engine could not rebuild LDPRT's tangent-space axes; the
+    fit's frames triangulate those n-gons too (``addon/ldprt.py`` ``mesh_frames``), and
+    triangulating keeps every vertex and its index (the POINT attributes stay valid)."""
+    depsgraph = context.evaluated_depsgraph_get()
+    added = []
+    try:
+        for obj in objects:
+            if getattr(obj, "type", None) != "MESH" or obj.library is not None:
+                continue
+            me = obj.evaluated_get(depsgraph).data
+            totals = np.empty(len(me.polygons), np.int32)
+            me.polygons.foreach_get("loop_total", totals)
+            if not len(totals) or totals.max() <= 4:
+                continue
+            mod = obj.modifiers.new(TRIANGULATE_MODIFIER, "TRIANGULATE")
+            mod.min_vertices = 5
+            mod.ngon_method = "BEAUTY"          # bmesh.ops.triangulate's default, as the fit's frames
+            if hasattr(mod, "keep_custom_normals"):
+                mod.keep_custom_normals = True
+            added.append((obj, mod.name))
+        yield
+    finally:
+        for obj, name in added:
+            mod = obj.modifiers.get(name)
+            if mod is not None:
+                obj.modifiers.remove(mod)
 
 
 def lighting_section(scene) -> dict | None:
