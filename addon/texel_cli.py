@@ -1,7 +1,7 @@
 """The headless command's texel options (``addon/cli.py``): ``--target image`` and its settings.
 
 ``prt-bake SCENE.blend --objects A --target image --uv UVMap --resolution 1024 --margin 8
-[--supersample S] [--texel-storage packed|file] [--ldprt K] ... --preview --output OUT.blend`` bakes the
+[--supersample S] [--overlap error|first] [--texel-storage packed|file] [--ldprt K] ... --preview --output OUT.blend`` bakes the
 receivers' SH transfer into float images over the UV map (product ``sh_transfer_texel``,
 :class:`addon.texel_runner.TexelRunner`) instead of per vertex; ``--preview`` then gives them
 the texel-image preview (with ``--ldprt K``: LDPRT maps, previewed through a Normal Map node). The options are checked before the file is opened (:func:`check`:
@@ -24,6 +24,9 @@ def add_arguments(p):
                    help=f"image width and height in texels, 1..{texels.MAX_RESOLUTION} (default 1024)")
     g.add_argument("--margin", type=int, default=None, help="texels filled around each UV chart (default 16)")
     g.add_argument("--supersample", type=int, default=None, help="s x s sample positions per texel (default 1)")
+    g.add_argument("--overlap", choices=("error", "first"), default=None,
+                   help="overlapping UVs: refuse to bake (error, default) or keep the lowest face index in "
+                        "each overlapped texel (first, with a warning)")
     g.add_argument("--selected-to-active", metavar="HIGH[,HIGH2]", default=None,
                    help="bake these high-poly objects onto the one --objects low-poly (it leaves the scene)")
     g.add_argument("--cage", type=float, default=None,
@@ -39,6 +42,8 @@ def texel_settings(args) -> dict:
         out["margin"] = args.margin
     if args.supersample is not None:
         out["supersample"] = args.supersample
+    if getattr(args, "overlap", None) is not None:
+        out["overlap"] = args.overlap
     return out
 
 
@@ -46,7 +51,7 @@ def check(args) -> str:
     """A usage problem of the texel options ('' when there is none)."""
     image = args.target == "image"
     if not image:
-        given = [f"--{n}" for n in ("resolution", "margin", "supersample") if getattr(args, n) is not None]
+        given = [f"--{n}" for n in ("resolution", "margin", "supersample", "overlap") if getattr(args, n) is not None]
         if args.uv:
             given.append("--uv")
         if args.selected_to_active is not None:

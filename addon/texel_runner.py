@@ -207,8 +207,14 @@ class TexelRunner(runner.BakeRunner):
                 tan = corner_tangents(ev.data, self.uv_names[inp.name], inp.matrix_world, inp.flip_winding)
             targets.append(core_texel.TexelTarget(by_name[inp.name], uv, normals=nrm, tangents=tan, high=self.high,
                                                   cage=self.cage))
-        self.bake = core_texel.TexelBake(meshes, targets, core_settings, self.texel, self.log)
-        yield from runner.job_steps(self.bake)
+        try:
+            self.bake = core_texel.TexelBake(meshes, targets, core_settings, self.texel, self.log)
+            yield from runner.job_steps(self.bake)
+        except ValueError as ex:
+            if "overlap='first'" not in str(ex):
+                raise
+            raise ValueError(f"{ex} (Bake PRT Texels: Overlapping UVs ▸ First Face, the menu beside the "
+                             "button; prt-bake --overlap first)") from None
 
     def status_text(self) -> str:
         return super().status_text().replace("PRT bake", "PRT texel bake", 1)

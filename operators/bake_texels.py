@@ -10,7 +10,7 @@ import time
 
 import bpy
 
-from ..addon import modal, texel_runner
+from ..addon import modal, settings_props, texel_runner
 from ..core import texel as core_texel
 from . import common
 
@@ -36,6 +36,7 @@ class PRT_OT_bake_texels(modal.BakeModalMixin, bpy.types.Operator):
     supersample: bpy.props.IntProperty(
         name="Samples per Texel", default=1, min=1, max=8,
         description="An s × s grid of sample positions per texel, averaged")
+    overlap: settings_props.prop(next(f for f in core_texel.FIELDS if f.name == "overlap"))
     ldprt_lobes: bpy.props.IntProperty(
         name="LDPRT Lobes", default=0, min=0, soft_max=4,
         description="Also bake LDPRT maps: per lobe a tangent-space axis normal map and ZH coefficient images "
@@ -75,7 +76,7 @@ class PRT_OT_bake_texels(modal.BakeModalMixin, bpy.types.Operator):
             raise ValueError(f"resolution {self.resolution} is over the limit of "
                              f"{core_texel.texels.MAX_RESOLUTION} texels per side")
         texel = {"resolution": self.resolution, "margin": self.margin, "supersample": self.supersample,
-                 "ldprt": self.ldprt_lobes}
+                 "ldprt": self.ldprt_lobes, "overlap": self.overlap.lower()}
         receivers, high, cage = self._receivers(), (), None
         if self.selected_to_active:
             low = receivers[0] if receivers else getattr(context.view_layer.objects.active, "name", None)

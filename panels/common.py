@@ -69,6 +69,9 @@ def draw_bake_buttons(layout, context):
     row.enabled = not running
     row.operator("prt.fit_ldprt", icon="NORMALS_VERTEX_FACE")   # LDPRT lobes from the transfer
     row.operator("prt.bake_texels", icon="TEXTURE")             # into images over a UV map (F9: options)
+    # Overlapping UVs: the bake refuses them by default; this menu bakes with the policy chosen
+    # (a refused bake leaves no Adjust Last Operation panel to change it in)
+    row.operator_menu_enum("prt.bake_texels", "overlap", text="", icon="DOWNARROW_HLT")
     if not running:
         draw_bake_report(layout, context)
 

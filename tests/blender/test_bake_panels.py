@@ -35,6 +35,12 @@ class CheckingLayout:
         assert op in dir(getattr(bpy.ops, mod)), f"no operator {idname}"
         self.log.append(("operator", idname))
 
+    def operator_menu_enum(self, idname, prop, **k):
+        mod, op = idname.split(".")
+        assert op in dir(getattr(bpy.ops, mod)), f"no operator {idname}"
+        assert prop in getattr(getattr(bpy.ops, mod), op).get_rna_type().properties, f"no {prop!r} on {idname}"
+        self.log.append(("operator_menu_enum", idname, prop))
+
     def label(self, text="", **k):
         self.log.append(("label", text))
 
