@@ -497,11 +497,27 @@ def _extract_or_skip(obj, role, depsgraph, log, need_albedo, interreflected):
         if log is not None:
             import sys
 
-            log.warning(f"Skipped occluder {obj.name!r}: {sys.exc_info()[1]}")
+            why = sys.exc_info()[1]
+            if _instances_only(obj, depsgraph):   # its instances occlude (instance_inputs)
+                log.info(f"{obj.name}: its Geometry Nodes output is instances only; they occlude as instances")
+            else:
+                log.warning(f"Skipped occluder {obj.name!r}: {why}")
         return None
     for note in ray_visibility_notes(obj, role, interreflected):
         _warn(log, f"{obj.name}: {note}")
     return inp
+
+
+def _instances_only(obj, depsgraph) -> bool:
+    """``obj`` evaluates to no mesh of its own but instances something (Geometry Nodes' Instance
+    on Points without Realize Instances): not a skipped occluder, its instances are read."""
+    try:
+        if len(obj.evaluated_get(depsgraph).data.vertices) != 0:
+            return False
+        return any(inst.is_instance and inst.parent is not None and inst.parent.original == obj
+                   for inst in depsgraph.object_instances)
+    except (AttributeError, ReferenceError, RuntimeError):
+        return False
 
 
 def gather_steps(view_layer, receivers=None, log=None, need_reflector_albedo=True, pairs=None,
