@@ -36,7 +36,7 @@ from ..core import fileio  # every file is written beside its target and renamed
 from ..core import sh
 
 FORMAT_NAME = "prt-baker-export"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2   # 2: the npz files are core.cli bake files (meshes, metadata, NAME/...)
 FRAME_NOTE = ("Transfer vectors are in OBJECT space of each Blender object (right-handed, Z up, before "
               "the object's world transform). Shade with the world lighting rotated into the object's "
               "frame: L_obj = rotate(L_world, R_obj^-1), R_obj = rotation part of matrix_world.")
@@ -47,6 +47,25 @@ GLTF_OPTIONS = {"export_attributes": True, "export_vertex_color": "ACTIVE", "exp
 GLTF_FRAME_NOTE = ("glTF positions/normals are converted to Y up by the exporter (glTF (X,Y,Z) = Blender "
                    "(x, z, -y)); the _PRT_* coefficients are NOT converted: a glTF-frame direction "
                    "(X,Y,Z) is the Blender object-frame direction (X, -Z, Y).")
+
+
+def bake_file(name: str, metadata: dict, arrays: dict) -> dict:
+    """The arrays of a ``core.cli`` bake file holding one mesh (``docs/conventions.md``, "Files"):
+    ``meshes`` ([name]), ``metadata`` (JSON: ``product``, ``order``, ...) and ``NAME/<key>`` per
+    array. One npz layout per product for the exporter and the core CLI: ``core.cli relight``
+    (and ``core.cli ldprt`` for a transfer) read an export's npz as it is."""
+    out = {"meshes": np.array([str(name)]), "metadata": np.array(json.dumps(metadata, default=_json_value))}
+    for key, value in arrays.items():
+        out[f"{name}/{key}"] = value
+    return out
+
+
+def _json_value(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
 
 
 def safe_name(name: str) -> str:
@@ -237,10 +256,12 @@ def export(context, objects, filepath: str, *, npz: bool = True, gltf: bool = Tr
                 name = f"{base}_{i}"
             used.add(name)
             path = f"{stem}.{name}.npz"
+            meta = {**data["meta"], "product": writer.kind, "order": data["order"], "convention": sh.convention(),
+                    "frame": "object", "source": FORMAT_NAME}
+            arrays = bake_file(obj.name, meta, {k: data[k] for k in ("positions", "normals", "faces", "transfer",
+                                                                     "matrix_world")})
             with fileio.atomic_path(path) as tmp:
-                np.savez_compressed(tmp, positions=data["positions"], normals=data["normals"],
-                                    faces=data["faces"], transfer=data["transfer"],
-                                    order=np.int32(data["order"]), matrix_world=data["matrix_world"])
+                np.savez_compressed(tmp, **arrays)
             entry["npz"] = os.path.basename(path)
         entries.append(entry)
     sidecar = {
@@ -254,7 +275,9 @@ def export(context, objects, filepath: str, *, npz: bool = True, gltf: bool = Tr
         "frame_note": FRAME_NOTE,
         "shading": "exit_radiance[v, c] = sum_i light[i, c] * transfer[v, i, c] (albedo/pi folded in)",
         "packing": {
-            "npz": "transfer (V, n^2, 3) float32: [vertex, coefficient l*l+l+m, channel rgb]",
+            "npz": "a core.cli bake file of one mesh: meshes [NAME], metadata (JSON), NAME/transfer (V, n^2, 3) "
+                   "float32 [vertex, coefficient l*l+l+m, channel rgb], NAME/positions, NAME/normals, NAME/faces, "
+                   "NAME/matrix_world (core.cli relight reads it as it is)",
             "attributes": "POINT FLOAT_COLOR _prt_t{c}_{k}: coefficients 4k..4k+3 of channel c "
                           "(x,y,z,w = r,g,b,a), zero padded",
             "gltf": "VEC4 FLOAT vertex attributes _PRT_T{C}_{K} (same layout; names upper-cased)",

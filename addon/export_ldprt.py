@@ -2,7 +2,8 @@
 
 For every exported object with an LDPRT fit of its own:
 
-- ``<stem>.<object>.ldprt.npz``: ``axes_ts (V,K,3) float32`` (tangent space, as stored),
+- ``<stem>.<object>.ldprt.npz``, a ``core.cli ldprt`` file of one mesh (``meshes``, ``metadata``,
+  ``NAME/<key>``: :func:`addon.export.bake_file`): ``axes_ts (V,K,3) float32`` (tangent space, as stored),
   ``axes (V,K,3) float32`` (object space of the exported, evaluated mesh: the tangent-space axes
   decoded with its frames), ``zh (V,K,n,3) float32``, ``error (V,) float32``, ``tangents (V,4)
   float32`` (the vertex frames' T and bitangent sign), ``normals (V,3)``, ``order``, ``lobes``;
@@ -19,7 +20,7 @@ import os
 
 import numpy as np
 
-from ..core import fileio, ldprt_attrs
+from ..core import fileio, ldprt_attrs, sh
 from ..core import ldprt as core_ldprt
 
 KIND = "ldprt"
@@ -67,8 +68,10 @@ def section() -> dict:
                           "(0 for j >= order), w = component j of lobe k's tangent-space axis (j < 3, else 0); "
                           "max(order, 3) attributes per lobe",
             "gltf": "VEC4 FLOAT vertex attributes _PRT_LDPRT_{K}_{J} (same layout; names upper-cased)",
-            "npz": "axes_ts (V,K,3) tangent space; axes (V,K,3) object space of the exported mesh; "
-                   "zh (V,K,n,3) [vertex, lobe, band, channel]; error (V,); tangents (V,4); normals (V,3)",
+            "npz": "a core.cli ldprt file of one mesh: meshes [NAME], metadata (JSON, product 'ldprt'), "
+                   "NAME/axes (V,K,3) object space of the exported mesh; NAME/zh (V,K,n,3) [vertex, lobe, band, "
+                   "channel]; NAME/error (V,); NAME/axes_ts (V,K,3) tangent space; NAME/tangents (V,4); "
+                   "NAME/normals (V,3) (core.cli relight reads it as it is)",
         },
     }
 
@@ -97,10 +100,14 @@ def add_to_export(context, objects, entries, stem: str, npz: bool, log=None) -> 
             base = entry.get("npz")
             base = base[: -len(".npz")] if base else f"{os.path.basename(stem)}.{obj.name}"
             path = os.path.join(os.path.dirname(stem), base + ".ldprt.npz")
+            from .export import bake_file
+
+            meta = {**block["fit"], "product": KIND, "order": order, "lobes": lobes, "frame": "object",
+                    "convention": sh.convention()}
+            arrays = bake_file(obj.name, meta, {k: data[k] for k in ("axes", "zh", "error", "axes_ts", "tangents",
+                                                                     "normals")})
             with fileio.atomic_path(path) as tmp:
-                np.savez_compressed(tmp, axes_ts=data["axes_ts"], axes=data["axes"], zh=data["zh"],
-                                    error=data["error"], tangents=data["tangents"], normals=data["normals"],
-                                    order=np.int32(order), lobes=np.int32(lobes))
+                np.savez_compressed(tmp, **arrays)
             block["npz"] = os.path.basename(path)
         entry["ldprt"] = block
         any_ldprt = True

@@ -1,12 +1,15 @@
 """Export of texel bakes (product ``sh_transfer_texel``): per object the OpenEXR set and JSON
 sidecar of ``core.texel_exr.write_images`` (object frame: what the preview relights with the
 lighting rotated into the object's frame), read back from the object's images, plus one JSON
-index listing the objects and optionally the scene's SH lighting. Files appear complete
-(:mod:`core.fileio`)."""
+index listing the objects and optionally the scene's SH lighting; with ``npz`` also per object
+``<stem>.<object>.texels.npz`` (:func:`texel_bake_file`, read by ``core.cli relight``). The LDPRT
+maps travel with the images when the bake has them. Files appear complete (:mod:`core.fileio`)."""
 from __future__ import annotations
 
 import json
 import os
+
+import numpy as np
 
 from ..core import fileio, sh
 
@@ -22,7 +25,25 @@ def texel_arrays(obj, depsgraph=None, writer=None) -> dict:
     return {**w.read_arrays(obj), "meta": w.metadata(obj), "sidecar": w.sidecar(obj)}
 
 
-def export(context, objects, filepath: str, *, include_lighting=True, log=None, **_ignored) -> dict:
+def texel_bake_file(name: str, images: dict, side: dict) -> dict:
+    """A texel bake as a ``core.cli`` bake file of one "mesh" whose points are the texels
+    (:func:`addon.export.bake_file`), so ``core.cli relight`` relights the image as it is:
+    ``NAME/transfer (H·W, n², 3)``, row-major from the top image row (texel (x, y) is point
+    ``y·W + x``), ``NAME/coverage (H·W,)``, with LDPRT maps ``NAME/axes_tangent (H·W, K, 3)``,
+    ``NAME/zh (H·W, K, n, 3)``, ``NAME/error (H·W,)``; metadata: product, order, resolution,
+    lobes, frame (object), image convention."""
+    from .export import bake_file
+
+    W, H = side["resolution"]
+    arrays = {k: np.asarray(v).reshape((H * W,) + np.asarray(v).shape[2:]) for k, v in images.items()}
+    meta = {"product": "sh_transfer_texel", "order": side["order"], "resolution": [W, H], "lobes": side["lobes"],
+            "frame": "object", "convention": side["convention"], "image_convention": side.get("image_convention"),
+            "points": "texels, row-major from the top image row: texel (x, y) is point y*W + x",
+            "metadata": side.get("metadata")}
+    return bake_file(name, meta, arrays)
+
+
+def export(context, objects, filepath: str, *, include_lighting=True, npz=True, log=None, **_ignored) -> dict:
     """Write the images of the texel-baked objects among ``objects`` next to ``filepath``."""
     import bpy
 
@@ -41,12 +62,19 @@ def export(context, objects, filepath: str, *, include_lighting=True, log=None, 
         data = texel_arrays(obj, writer=w)
         folder = f"{stem}.{safe_name(obj.name)}.texels"
         meta = data["meta"] or {}
-        side = texel_exr.write_images(folder, obj.name, {"transfer": data["transfer"], "coverage": data["coverage"]},
-                                      (data["sidecar"] or {}).get("metadata", {}), packing="rgb", frame="object")
-        entries.append({"name": obj.name, "folder": os.path.basename(folder),
-                        "sidecar": f"{os.path.basename(folder)}/{texel_exr.stem(obj.name)}.prt.json",
-                        "uv_map": meta.get("uv_map"), "order": side["order"], "resolution": side["resolution"],
-                        "matrix_world": [list(r) for r in obj.matrix_world]})
+        images = {k: data[k] for k in ("transfer", "coverage", "axes_tangent", "zh", "error") if data.get(k) is not None}
+        side = texel_exr.write_images(folder, obj.name, images, (data["sidecar"] or {}).get("metadata", {}),
+                                      packing="rgb", frame="object")
+        entry = {"name": obj.name, "folder": os.path.basename(folder),
+                 "sidecar": f"{os.path.basename(folder)}/{texel_exr.stem(obj.name)}.prt.json",
+                 "uv_map": meta.get("uv_map"), "order": side["order"], "resolution": side["resolution"],
+                 "lobes": side["lobes"], "matrix_world": [list(r) for r in obj.matrix_world]}
+        if npz:
+            path = f"{stem}.{safe_name(obj.name)}.texels.npz"
+            with fileio.atomic_path(path) as tmp:
+                np.savez_compressed(tmp, **texel_bake_file(obj.name, images, side))
+            entry["npz"] = os.path.basename(path)
+        entries.append(entry)
     index = {"format": FORMAT_NAME, "format_version": FORMAT_VERSION,
              "generator": f"PRT Baker (Blender {bpy.app.version_string})", "convention": sh.convention(),
              "frame": "object", "objects": entries}

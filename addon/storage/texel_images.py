@@ -165,6 +165,9 @@ class TexelWriter(ImageWriter):
         if K:
             shapes.update({"axes_tangent": (H, W, K, 3), "zh": (H, W, K, side["order"], 3)})
             entries += [(a, e) for a in ("axes_tangent", "zh") for e in side["files"].get(a, [])]
+        if K and "error" in side["files"] and _part_of(side["files"]["error"]["file"]) in imgs:
+            shapes["error"] = (H, W)                  # the LDPRT fit's relative error (exports)
+            entries.append(("error", side["files"]["error"]))
         for array, e in entries:
             part = _part_of(e["file"])
             img = imgs.get(part)
@@ -225,6 +228,8 @@ class TexelWriter(ImageWriter):
             files = [e["file"] for e in side["files"]["transfer"]] + [side["files"]["coverage"]["file"]]
             for key in ("axes_tangent", "zh"):                 # LDPRT maps, when baked
                 files += [e["file"] for e in side["files"].get(key, [])]
+            if "error" in side["files"]:                       # the fit's error: kept for the export
+                files.append(side["files"]["error"]["file"])
             for fname in files:
                 img = load_exr_image(os.path.join(folder, fname), storage, f"{rel_dir}/{fname}")
                 img[SIDECAR_PROP] = side_json

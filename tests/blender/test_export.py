@@ -52,7 +52,10 @@ def test_npz_and_sidecar(addon, baked_pair, tmp_path):
         e = by_name[obj.name]
         assert e["attributes"] == W.names(3)
         assert e["gltf_attributes"] == [n.upper() for n in W.names(3)]
-        data = np.load(path.parent / e["npz"])
+        z = np.load(path.parent / e["npz"])     # a core.cli bake file of one mesh (issue 16 item 11)
+        assert list(z["meshes"]) == [obj.name] and json.loads(str(z["metadata"]))["order"] == 3
+        data = {k.split("/", 1)[1]: z[k] for k in z.files if k.startswith(obj.name + "/")}
+        data["order"] = json.loads(str(z["metadata"]))["order"]
         v = len(obj.data.vertices)
         assert data["positions"].shape == (v, 3) and data["positions"].dtype == np.float32
         np.testing.assert_array_equal(data["positions"], S.positions(obj.data))

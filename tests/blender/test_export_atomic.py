@@ -54,7 +54,7 @@ def test_full_disk_in_npz_keeps_the_previous_export(baked, tmp_path, monkeypatch
     monkeypatch.setattr(np, "savez_compressed", real)
     assert _snapshot(out) == before  # same names, same bytes: nothing truncated, no temp files
     with np.load(out / "bake.Plane.npz") as z:
-        assert z["transfer"].shape[0] == len(baked.data.vertices)
+        assert z[f"{baked.name}/transfer"].shape[0] == len(baked.data.vertices)
 
 
 def test_full_disk_in_sidecar_keeps_the_previous_one(baked, tmp_path, monkeypatch):

@@ -325,7 +325,8 @@ def test_export_describes_the_layout_for_engines(addon, clean_scene, tmp_path):
     entry = side["objects"][0]["ldprt"]
     assert (entry["order"], entry["lobes"], entry["uv_map"]) == (4, 3, "UVMap")
     assert entry["gltf_attributes"][0] == "_PRT_LDPRT_0_0" and len(entry["gltf_attributes"]) == 12
-    npz = np.load(path.parent / entry["npz"])
+    z = np.load(path.parent / entry["npz"])     # a core.cli ldprt file of one mesh (issue 16 item 11)
+    npz = {k.split("/", 1)[1]: z[k] for k in z.files if k.startswith(grid.name + "/")}
     V = len(grid.data.vertices)
     assert npz["axes_ts"].shape == (V, 3, 3) and npz["zh"].shape == (V, 3, 4, 3) and npz["error"].shape == (V,)
     # object-space axes = the stored tangent-space ones turned by the grid's frame (T = +X, B = +Y)
