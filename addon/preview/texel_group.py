@@ -2,7 +2,8 @@
 
 ``"PRT Texel · <object>"`` reads the object's coefficient images (``docs/texels.md`` §8,
 packing ``rgb``: image k holds SH coefficient k of r, g, b) through its baked UV map — a UV Map
-node into nine Image Texture nodes (Linear, Extend: the margins are already in the images) —
+node into nine bilinear lookups (:func:`bilinear_sampler`: four Closest taps each, Extend: the
+margins are already in the images; not Linear, which Blender mipmaps) —
 and multiplies each by the object-frame RGB lighting coefficient ``L{k}`` (a Vector input,
 written by :meth:`TexelGroup.write_inputs` from :mod:`addon.handlers` like the vertex preview),
 ``Radiance = Σ_k L_k ⊙ T_k(uv)``. The group is per object (the images are the object's); it
@@ -14,7 +15,7 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-GROUP_VERSION = 1
+GROUP_VERSION = 2     # 2: bilinear from four Closest taps (no mipmaps: no dark speckles at silhouettes)
 GROUP_NODE = "PRT Preview"
 MONOMIALS = ("xx", "yy", "zz", "xy", "xz", "yz")
 LDPRT_INPUTS = ("A0", "Bx", "By", "Bz") + tuple(f"Q{p}" for p in MONOMIALS)
@@ -43,6 +44,87 @@ def ldprt_inputs(L_obj) -> dict:
     for j, p in enumerate(MONOMIALS):
         out[f"Q{p}"] = Q[j]
     return out
+
+
+def bilinear_sampler(nodes, links, uv, size, x=-1000, y=600):
+    """``sample(image) -> Color socket``: the exact bilinear lookup of an image at ``uv`` from
+    four Closest taps at the texel centres around it (Extend at the borders).
+
+    Not the Image Texture node's own Linear filtering: Blender mipmaps Linear images, and where
+    a pixel's UV footprint is large (a surface seen edge-on, e.g. a sphere's silhouette seen
+    from above) the mip level averages beyond the chart margins into empty texels: isolated
+    dark speckles (measured at 1024² texels on a Smart-UV sphere: 7 pixels at 60 % of the
+    right value; Cubic mipmaps too, Closest does not). The bake's value at the shading point is
+    what a preview shows (the probe atlas reads its texels the same way)."""
+    W, H = (int(v) for v in size)
+
+    def node(idname, loc, **props):
+        n = nodes.new(idname)
+        n.location = loc
+        for k, v in props.items():
+            setattr(n, k, v)
+        return n
+
+    def math(op, a, b=None, c=None, loc=(0, 0)):
+        n = node("ShaderNodeMath", loc, operation=op)
+        for i, v in enumerate((a, b, c)):
+            if v is None:
+                continue
+            if isinstance(v, (int, float)):
+                n.inputs[i].default_value = float(v)
+            else:
+                links.new(v, n.inputs[i])
+        return n.outputs[0]
+
+    sep = node("ShaderNodeSeparateXYZ", (x, y))
+    links.new(uv, sep.inputs[0])
+    coords = []
+    for i, n in enumerate((W, H)):
+        t = math("MULTIPLY_ADD", sep.outputs[i], float(n), -0.5, loc=(x + 150, y - 150 * i))   # texel space
+        t0 = math("FLOOR", t, loc=(x + 300, y - 150 * i))
+        frac = math("SUBTRACT", t, t0, loc=(x + 450, y - 150 * i))
+        c0 = math("MULTIPLY_ADD", t0, 1.0 / n, 0.5 / n, loc=(x + 450, y - 150 * i - 60))         # tap centres
+        c1 = math("ADD", c0, 1.0 / n, loc=(x + 600, y - 150 * i - 60))
+        coords.append((c0, c1, frac))
+    (u0, u1, fx), (v0, v1, fy) = coords
+    taps = []
+    for j, (uu, vv) in enumerate(((u0, v0), (u1, v0), (u0, v1), (u1, v1))):
+        comb = node("ShaderNodeCombineXYZ", (x + 750, y - 120 * j))
+        links.new(uu, comb.inputs[0])
+        links.new(vv, comb.inputs[1])
+        taps.append(comb.outputs[0])
+
+    def lerp(a, b, f, loc):
+        d = node("ShaderNodeVectorMath", loc, operation="SUBTRACT")
+        links.new(b, d.inputs[0])
+        links.new(a, d.inputs[1])
+        m = node("ShaderNodeVectorMath", (loc[0] + 120, loc[1]), operation="MULTIPLY_ADD")
+        links.new(d.outputs[0], m.inputs[0])
+        links.new(f, m.inputs[1])
+        links.new(a, m.inputs[2])
+        return m.outputs[0]
+
+    def sample(image, label="", loc=(0, 0)):
+        cols = []
+        for j, tap in enumerate(taps):
+            tex = node("ShaderNodeTexImage", (loc[0], loc[1] - 60 * j), image=image, interpolation="Closest",
+                       extension="EXTEND")
+            tex.label = label
+            links.new(tap, tex.inputs["Vector"])
+            cols.append(tex.outputs["Color"])
+        row0 = lerp(cols[0], cols[1], fx, (loc[0] + 200, loc[1]))
+        row1 = lerp(cols[2], cols[3], fx, (loc[0] + 200, loc[1] - 120))
+        return lerp(row0, row1, fy, (loc[0] + 450, loc[1] - 60))
+
+    return sample
+
+
+def _image_size(imgs, meta) -> tuple:
+    res = meta.get("resolution")
+    if res:
+        return int(res[0]), int(res[1] if len(res) > 1 else res[0])
+    img = next(iter(imgs.values()))
+    return tuple(img.size)
 
 
 class TexelGroup:
@@ -116,20 +198,16 @@ class TexelGroup:
         uvn = nodes.new("ShaderNodeUVMap")
         uvn.uv_map = writer.uv_map(obj)
         uvn.location = (-900, 300)
+        sample = bilinear_sampler(nodes, links, uvn.outputs["UV"], _image_size(imgs, meta))
         acc = None
         for k in range(n2):
             y = -k * 260
-            tex = nodes.new("ShaderNodeTexImage")
-            tex.image = imgs.get(parts[k]) if k < len(parts) else None
-            tex.interpolation = "Linear"
-            tex.extension = "EXTEND"
-            tex.location = (-600, y)
-            tex.label = parts[k] if k < len(parts) else f"T{k:02d}"
-            links.new(uvn.outputs["UV"], tex.inputs["Vector"])
+            color = sample(imgs.get(parts[k]) if k < len(parts) else None,
+                           parts[k] if k < len(parts) else f"T{k:02d}", (-900, y))
             mul = nodes.new("ShaderNodeVectorMath")
             mul.operation = "MULTIPLY"
             mul.location = (-300, y)
-            links.new(tex.outputs["Color"], mul.inputs[0])
+            links.new(color, mul.inputs[0])
             links.new(gin.outputs[f"L{k}"], mul.inputs[1])
             if acc is None:
                 acc = mul.outputs["Vector"]
@@ -180,15 +258,11 @@ class TexelGroup:
         uvn.uv_map = uv_name
         uvn.location = (-1400, 400)
 
+        sample = bilinear_sampler(nodes, links, uvn.outputs["UV"], _image_size(imgs, writer.metadata(obj) or {}),
+                                  x=-1900, y=800)
+
         def image(part, y):
-            tex = nodes.new("ShaderNodeTexImage")
-            tex.image = imgs.get(part)
-            tex.interpolation = "Linear"
-            tex.extension = "EXTEND"
-            tex.label = part
-            tex.location = (-1100, y)
-            links.new(uvn.outputs["UV"], tex.inputs["Vector"])
-            return tex.outputs["Color"]
+            return sample(imgs.get(part), part, (-1500, y))
 
         def vmath(op, a, b=None, y=0, x=0):
             n = nodes.new("ShaderNodeVectorMath")
