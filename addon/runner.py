@@ -63,6 +63,49 @@ EXTRACT_SHARE, SETUP_SHARE = 0.03, 0.05
 LDPRT_SHARE = 0.05   # the LDPRT fit after the transfer (when asked for) fills the last 5 %
 
 
+PREPARE_POLL_S = 0.05   # how often the "prepare" step looks up from its worker thread
+
+
+def prepared_job(make, fraction: float = None):
+    """Build a core job (``make()``: scene preparation, ray-tracer build) and its contact grid
+    on a worker thread, yielding ``Progress(fraction, "prepare: <what it is doing now>")`` every
+    :data:`PREPARE_POLL_S` while it runs; returns the job (``job = yield from ...``) or raises
+    what the build raised.
+
+    The set-up of a big scene is seconds of numpy and Embree work (a 640 k-vertex bake: 3.3 s);
+    run inline it froze the UI and Esc / Ctrl-C waited for it. Here the driver keeps stepping:
+    the status says which part runs (``core.scene.STAGES``), and a cancel closes this generator
+    at once; the abandoned thread touches no Blender data, finishes on its own and its job is
+    dropped."""
+    from ..core import scene as core_scene
+
+    fraction = EXTRACT_SHARE if fraction is None else fraction
+    box = {}
+
+    def run():
+        try:
+            job = make()
+            sc = getattr(job, "scene", None)
+            if sc is not None and getattr(sc, "engine", None) is not None and hasattr(sc, "prepare_contact"):
+                sc.prepare_contact()          # else the first traced chunk builds it, blocking the driver
+            box["job"] = job
+        except BaseException as ex:  # noqa: BLE001 - handed to the driving thread
+            box["error"] = ex
+        finally:
+            core_scene.STAGES.pop(threading.get_ident(), None)
+
+    worker = threading.Thread(target=run, name="prt-prepare", daemon=True)
+    worker.start()
+    yield Progress(fraction, "prepare: preparing the scene", 0, 0.0)   # announced before any wait
+    while worker.is_alive():
+        worker.join(PREPARE_POLL_S)
+        stage = core_scene.STAGES.get(worker.ident) or "preparing the scene"
+        yield Progress(fraction, f"prepare: {stage}", 0, 0.0)
+    if "error" in box:
+        raise box["error"]
+    return box["job"]
+
+
 def job_steps(job, end: float = 1.0, stop_before_done: bool = False):
     """A core job's :class:`Progress` steps with their fractions moved into
     ``[SETUP_SHARE, end]`` of the whole operation; ``stop_before_done``: end before the job's
@@ -148,8 +191,8 @@ class BakeRunner(StepsRunner):
                 yield Progress(EXTRACT_SHARE * done / max(total, 1), f"extract {done}/{total}", 0, 0.0)
         finally:
             gather.close()
-        yield Progress(EXTRACT_SHARE, "prepare", 0, 0.0)
-        self.bake = self.product.make_job([i.mesh_input() for i in self.inputs], core_settings, self.log)
+        meshes = [i.mesh_input() for i in self.inputs]
+        self.bake = yield from prepared_job(lambda: self.product.make_job(meshes, core_settings, self.log))
         end = 1.0 - (LDPRT_SHARE if self.ldprt_settings is not None else 0.0)
         # with LDPRT the fit follows: the transfer's "done" is not the end
         yield from job_steps(self.bake, end, stop_before_done=self.ldprt_settings is not None)

@@ -208,7 +208,8 @@ class TexelRunner(runner.BakeRunner):
             targets.append(core_texel.TexelTarget(by_name[inp.name], uv, normals=nrm, tangents=tan, high=self.high,
                                                   cage=self.cage))
         try:
-            self.bake = core_texel.TexelBake(meshes, targets, core_settings, self.texel, self.log)
+            self.bake = yield from runner.prepared_job(
+                lambda: core_texel.TexelBake(meshes, targets, core_settings, self.texel, self.log))
             yield from runner.job_steps(self.bake)
         except ValueError as ex:
             if "overlap='first'" not in str(ex):

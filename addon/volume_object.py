@@ -27,6 +27,14 @@ def is_volume(obj) -> bool:
             and getattr(obj.data, "type", None) in VOLUME_TYPES)
 
 
+def any_volume_data() -> bool:
+    """Some Light Probe Volume data in the file is used by an object (an object of the scene
+    or not: the bake names the problem). Cheap: a file has few light probes, and many objects."""
+    import bpy
+
+    return any(lp.users and getattr(lp, "type", None) in VOLUME_TYPES for lp in bpy.data.lightprobes)
+
+
 def describe(obj) -> str:
     """What ``obj`` is, for messages ("a mesh", "a Light Probe Sphere", ...)."""
     t = getattr(obj, "type", None)

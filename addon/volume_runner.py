@@ -124,15 +124,14 @@ class VolumeRunner(StepsRunner):
             gather.close()
         if not self.inputs:
             raise ValueError("Nothing for the probes to see: no geometry renders in the view layer")
-        yield Progress(runner.EXTRACT_SHARE, "prepare", 0, 0.0)
         from ..core import volume
 
         meshes = [i.mesh_input() for i in self.inputs]
         given = self.surface_transfer
         if callable(given):  # decided on the extracted scene (e.g. the CLI's reuse of a surface bake)
             given = given(self.inputs)
-        self.bake = volume.VolumeBake(meshes, core_settings, self.log, name=self.volume_name,
-                                      surface_transfer=given)
+        self.bake = yield from runner.prepared_job(lambda: volume.VolumeBake(
+            meshes, core_settings, self.log, name=self.volume_name, surface_transfer=given))
         yield from runner.job_steps(self.bake)
 
     # ---- driving: step / advance / fraction / status_text from modal.StepsRunner

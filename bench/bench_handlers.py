@@ -290,6 +290,9 @@ class TimingLayout:
         self._counter["operators"] += 1
         return types.SimpleNamespace()
 
+    def operator_menu_enum(self, idname, prop, **k):
+        self.operator(idname)
+
     def menu(self, *a, **k):
         pass
 

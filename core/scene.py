@@ -32,6 +32,13 @@ from .raytrace import HAVE_EMBREE, RayEngine
 
 ROLES = ("receiver", "reflector", "blocker")
 _NEAR_LOCK = threading.Lock()  # PreparedScene.ray_origins builds its NearGrid once
+# What the scene set-up is doing now, per thread (``threading.get_ident() -> text``): a driver
+# that prepares a bake on a worker thread says so while it waits (the Blender "prepare" step).
+STAGES: dict = {}
+
+
+def _stage(text: str):
+    STAGES[threading.get_ident()] = text
 
 
 @dataclasses.dataclass
@@ -78,6 +85,8 @@ class PreparedScene:
     def build_engine(self, backend: str = "auto", log: Log | None = None) -> RayEngine:
         """Build (once) the ray engine over every triangle; also cache the tracer-frame arrays."""
         if self.engine is None:
+            kind = "Embree BVH" if HAVE_EMBREE and backend != "numpy" else "numpy tracer"
+            _stage(f"building the ray tracer ({kind} over {len(self.faces):,} triangles)")
             self.engine = RayEngine(self.positions, self.faces, backend=backend)
             if self.engine.backend == "numpy" and not HAVE_EMBREE and log is not None:
                 log.warning("embreex is not available on this platform: tracing with the pure-numpy "
@@ -108,6 +117,17 @@ class PreparedScene:
         org = np.repeat(self.ray_origins(positions_local, normals, eps_local, R32), S, axis=0)
         return org, dirs
 
+    def prepare_contact(self):
+        """Build (once) the grid of where surfaces of two components come close (the contact
+        rule); :meth:`ray_origins` builds it on first use, a driver may build it up front."""
+        if self._near is None:
+            with _NEAR_LOCK:  # once per scene, whichever worker thread comes first
+                if self._near is None:
+                    _stage(f"finding contacts between surfaces ({len(self.faces):,} triangles)")
+                    reach = tolerances.CONTACT_REACH * float(self.eps.max()) * self.engine.scale
+                    grid = contact.NearGrid.build(self.engine, self.faces, self.vertex_count, reach)
+                    self._near = grid if grid is not None else False
+
     def ray_origins(self, positions_local: np.ndarray, normals: np.ndarray, eps_local: np.ndarray,
                     frames_R: np.ndarray) -> np.ndarray:
         """``(P, 3) float32`` ray origins in the tracer frame (arguments as for
@@ -119,12 +139,7 @@ class PreparedScene:
         org = positions_local + normals * eps_local[:, None]
         if self.engine is None:
             raise ValueError("ray_origins needs the ray engine: call build_engine() first")
-        if self._near is None:
-            with _NEAR_LOCK:  # once per scene, whichever worker thread comes first
-                if self._near is None:
-                    reach = tolerances.CONTACT_REACH * float(self.eps.max()) * self.engine.scale
-                    grid = contact.NearGrid.build(self.engine, self.faces, self.vertex_count, reach)
-                    self._near = grid if grid is not None else False
+        self.prepare_contact()
         if self._near is False:  # no two components come near each other: nothing to touch
             return org
         rows = np.flatnonzero(self._near.near(positions_local))
@@ -158,6 +173,7 @@ def prepare(meshes, log: Log) -> PreparedScene:
     """Validate and concatenate the meshes of a joint bake (``ValueError`` with the reason)."""
     if not meshes:
         raise ValueError("nothing to bake: no meshes given")
+    _stage(f"preparing the scene ({len(meshes)} meshes, {sum(len(m.positions) for m in meshes):,} vertices)")
     names = [m.name for m in meshes]
     if len(set(names)) != len(names):
         raise ValueError(f"mesh names must be unique, got {names}")

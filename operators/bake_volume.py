@@ -28,11 +28,12 @@ class PRT_OT_bake_volume(modal.BakeModalMixin, bpy.types.Operator):
     def poll(cls, context):
         if not common.poll_idle_object_mode(cls, context, "bake"):
             return False
-        scene = getattr(context, "scene", None)
-        if scene is None or not any(volume_object.is_volume(o) for o in scene.objects):
-            cls.poll_message_set("Add a Light Probe Volume to bake (Add ▸ Light Probe ▸ Volume)")
-            return False
-        return True
+        # O(1) for the active volume, else O(light probes in the file): never a scan of the
+        # scene's objects (0.9 ms at 3000 objects, on every redraw of every panel with the button)
+        if volume_object.is_volume(getattr(context, "object", None)) or volume_object.any_volume_data():
+            return True
+        cls.poll_message_set("Add a Light Probe Volume to bake (Add ▸ Light Probe ▸ Volume)")
+        return False
 
     def _volume(self, context):
         if self.volume:

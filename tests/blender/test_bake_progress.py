@@ -63,7 +63,7 @@ def test_set_up_runs_in_steps(clean_scene, mods, counts):
         if p.stage.startswith("extract"):
             assert counts["core"] == 0 and p.fraction <= runner.EXTRACT_SHARE
     assert stages[0] == "extract 1/4" and counts["extract"] == 3
-    assert stages.index("prepare") < stages.index("trace")
+    assert next(i for i, s in enumerate(stages) if s.startswith("prepare: ")) < stages.index("trace")
     assert stages[-1] == "done" and fractions == sorted(fractions) and fractions[-1] == 1.0
     assert counts["core"] == 1
     assert sorted(job.finish()) == ["Plane", "Sphere"]
