@@ -369,6 +369,7 @@ def _probe_users(scene, depsgraph=None):
     import bpy
 
     key = _scene_key(scene)
+    old = _users.get(key)
     if depsgraph is not None and key in _users:
         if any(isinstance(u.id, bpy.types.Collection) for u in depsgraph.updates):
             del _users[key]
@@ -382,6 +383,14 @@ def _probe_users(scene, depsgraph=None):
     stats["scans"] += 1
     entry = (_targets(scene), probe_viz.displayed_volumes(scene))
     _users[key] = entry
+    gone = False
+    for vol in (old[1] if old is not None else ()):   # a shown volume deleted (X) or removed
+        try:
+            gone = gone or (vol not in entry[1] and _volume_deleted(vol))
+        except ReferenceError:
+            gone = True
+    if gone:
+        probe_viz.remove_orphans()                    # its probes are not drawn on
     return entry
 
 

@@ -52,6 +52,29 @@ def remove(vol_obj) -> bool:
     return True
 
 
+def remove_orphans() -> int:
+    """Remove the displays whose volume is gone: removed, deleted with X (in no scene) or
+    renamed. Returns how many went."""
+    import bpy
+
+    from .. import volume_object
+
+    n = 0
+    for o in [o for o in bpy.data.objects if o.get(TAG) is not None and o.name.startswith(PREFIX)]:
+        vol = bpy.data.objects.get(str(o[TAG]))
+        if vol is not None and volume_object.is_volume(vol) and vol.users_scene:
+            continue
+        if vol is not None:
+            _sigs.pop(vol.session_uid, None)
+            _geom_sigs.pop(vol.session_uid, None)
+        mesh = o.data
+        bpy.data.objects.remove(o)
+        if mesh is not None and mesh.users == 0:
+            bpy.data.meshes.remove(mesh)
+        n += 1
+    return n
+
+
 def update(vol_obj):
     """After the toggle or size changed: draw (with the scene's lighting) or remove."""
     import bpy

@@ -79,3 +79,24 @@ def test_deleting_an_object_baked_on_a_helper_leaves_no_helper(addon, clean_scen
     _reload(tmp_path, "helper.blend")
     assert names[0] not in bpy.data.objects, [o.name for o in bpy.data.objects]
     assert names[1] not in bpy.data.meshes, [m.name for m in bpy.data.meshes]
+
+
+def test_deleting_a_volume_with_shown_probes_removes_the_display(addon, clean_scene):
+    scene = clean_scene
+    runner = _m(addon, "addon.volume_runner")
+    viz = _m(addon, "addon.preview.probe_viz")
+    _ground, _wall, vol, _spheres = V.wall_scene(addon, scene)
+    V.volume_settings(vol, samples=16, surface_samples=4)
+    r = runner.VolumeRunner(bpy.context, vol)
+    assert r.run_blocking()
+    r.finish()
+    vl = bpy.context.view_layer
+    vol.prt_volume.show_probes = True
+    vl.update()
+    disp = viz.display_object(vol)
+    assert disp is not None
+    name = disp.name
+    S.select(vol)
+    assert bpy.ops.object.delete() == {"FINISHED"}
+    vl.update()
+    assert name not in bpy.data.objects, "the probes of a deleted volume are not drawn on"
