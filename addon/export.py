@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import os
 import re
 
@@ -44,7 +45,7 @@ from .storage import helpers, mesh_attributes
 from .storage.writer import stores_baked
 
 FORMAT_NAME = "prt-baker-export"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2   # 2: the npz files are core.cli bake files (meshes, metadata, NAME/...)
 FRAME_NOTE = ("Transfer vectors are in OBJECT space of each Blender object (right-handed, Z up, before "
               "the object's world transform). Shade with the world lighting rotated into the object's "
               "frame: L_obj = rotate(L_world, R_obj^-1), R_obj = rotation part of matrix_world.")
@@ -55,6 +56,25 @@ GLTF_OPTIONS = {"export_attributes": True, "export_vertex_color": "ACTIVE", "exp
 GLTF_FRAME_NOTE = ("glTF positions/normals are converted to Y up by the exporter (glTF (X,Y,Z) = Blender "
                    "(x, z, -y)); the _PRT_* coefficients are NOT converted: a glTF-frame direction "
                    "(X,Y,Z) is the Blender object-frame direction (X, -Z, Y).")
+
+
+def bake_file(name: str, metadata: dict, arrays: dict) -> dict:
+    """The arrays of a ``core.cli`` bake file holding one mesh (``docs/conventions.md``, "Files"):
+    ``meshes`` ([name]), ``metadata`` (JSON: ``product``, ``order``, ...) and ``NAME/<key>`` per
+    array. One npz layout per product for the exporter and the core CLI: ``core.cli relight``
+    (and ``core.cli ldprt`` for a transfer) read an export's npz as it is."""
+    out = {"meshes": np.array([str(name)]), "metadata": np.array(json.dumps(metadata, default=_json_value))}
+    for key, value in arrays.items():
+        out[f"{name}/{key}"] = value
+    return out
+
+
+def _json_value(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
 
 
 def safe_name(name: str) -> str:
@@ -99,7 +119,8 @@ def export_gltf(context, objects, path: str, fmt: str = "GLTF_SEPARATE", materia
     if not vertex_colors:
         opts.update(export_vertex_color="NONE", export_active_vertex_color_when_no_material=False)
     with fileio.staged_dir(os.path.dirname(path) or ".") as stage, \
-            _selection(context, objects), original_materials(objects):
+            _selection(context, objects), original_materials(objects), \
+            _ngons_triangulated(context, objects if tangents else ()):
         res = bpy.ops.export_scene.gltf(
             filepath=os.path.join(stage, os.path.basename(path)), export_format=fmt, use_selection=True,
             export_materials=materials, export_tangents=bool(tangents),
@@ -107,6 +128,42 @@ def export_gltf(context, objects, path: str, fmt: str = "GLTF_SEPARATE", materia
         if "FINISHED" not in res:  # inside the stage: a failed export moves nothing into place
             raise RuntimeError(f"glTF export failed: {res}")
     return path
+
+
+TRIANGULATE_MODIFIER = "PRT Export Triangulate"
+
+
+@contextlib.contextmanager
+def _ngons_triangulated(context, objects):
+    """For one glTF export with tangents: a temporary Triangulate modifier (n-gons only, custom
+    normals kept) on every object whose evaluated mesh has n-gons, removed afterwards also when
+    the export fails. Blender's exporter computes no tangents for n-gons ("Could not calculate
+    tangents") and writes none, so an engine could not rebuild LDPRT's tangent-space axes; the
+    fit's frames triangulate those n-gons too (``addon/ldprt.py`` ``mesh_frames``), and
+    triangulating keeps every vertex and its index (the POINT attributes stay valid)."""
+    depsgraph = context.evaluated_depsgraph_get()
+    added = []
+    try:
+        for obj in objects:
+            if getattr(obj, "type", None) != "MESH" or obj.library is not None:
+                continue
+            me = obj.evaluated_get(depsgraph).data
+            totals = np.empty(len(me.polygons), np.int32)
+            me.polygons.foreach_get("loop_total", totals)
+            if not len(totals) or totals.max() <= 4:
+                continue
+            mod = obj.modifiers.new(TRIANGULATE_MODIFIER, "TRIANGULATE")
+            mod.min_vertices = 5
+            mod.ngon_method = "BEAUTY"          # bmesh.ops.triangulate's default, as the fit's frames
+            if hasattr(mod, "keep_custom_normals"):
+                mod.keep_custom_normals = True
+            added.append((obj, mod.name))
+        yield
+    finally:
+        for obj, name in added:
+            mod = obj.modifiers.get(name)
+            if mod is not None:
+                obj.modifiers.remove(mod)
 
 
 def lighting_section(scene) -> dict | None:

@@ -29,6 +29,7 @@ import numpy as np
 from ..core import meshprep, transfer
 from ..core.color import srgb_to_linear
 from . import nodes
+from .preview import materials
 from .storage import helpers, mesh_attributes
 
 DEFAULT_ALBEDO = 0.8          # Blender's default surface colour (no material)
@@ -472,11 +473,27 @@ def _extract_or_skip(obj, role, depsgraph, log, need_albedo, interreflected):
                     "bake them)") from None
             raise
         if log is not None:
-            log.warning(f"Skipped occluder {obj.name!r}: {sys.exc_info()[1]}")
+            why = sys.exc_info()[1]
+            if _instances_only(obj, depsgraph):   # its instances occlude (instance_inputs)
+                log.info(f"{obj.name}: its Geometry Nodes output is instances only; they occlude as instances")
+            else:
+                log.warning(f"Skipped occluder {obj.name!r}: {why}")
         return None
     for note in ray_visibility_notes(obj, role, interreflected):
         _warn(log, f"{obj.name}: {note}")
     return inp
+
+
+def _instances_only(obj, depsgraph) -> bool:
+    """``obj`` evaluates to no mesh of its own but instances something (Geometry Nodes' Instance
+    on Points without Realize Instances): not a skipped occluder, its instances are read."""
+    try:
+        if len(obj.evaluated_get(depsgraph).data.vertices) != 0:
+            return False
+        return any(inst.is_instance and inst.parent is not None and inst.parent.original == obj
+                   for inst in depsgraph.object_instances)
+    except (AttributeError, ReferenceError, RuntimeError):
+        return False
 
 
 def gather_steps(view_layer, receivers=None, log=None, need_reflector_albedo=True, pairs=None,
@@ -784,6 +801,13 @@ def sample_bilinear(rgb, uv):
     return (top * (1 - fy) + bot * fy).astype(np.float32)
 
 
+def artist_material(mat):
+    """The artist's material behind ``mat``: a PRT preview material stands for the slot's
+    original (``prt_original``; None where setup added the slot), so a bake under a preview
+    reads the albedo the artist set, never our Emission mix."""
+    return mat.get("prt_original") if materials.is_preview_material(mat) else mat
+
+
 def vertex_albedo(ev_obj, mesh, log=None) -> np.ndarray:
     """Per-vertex linear albedo ``(V, 3) float32`` in [0, 1], averaged over corners."""
     v = len(mesh.vertices)
@@ -801,7 +825,7 @@ def vertex_albedo(ev_obj, mesh, log=None) -> np.ndarray:
     image_cache = {}
     for mi in used:
         mi = int(mi)
-        mat = slots[mi].material if 0 <= mi < len(slots) else None
+        mat = artist_material(slots[mi].material) if 0 <= mi < len(slots) else None
         sel = corner_mat == mi
         src = material_albedo_source(mat)
         kind = src[0]

@@ -17,12 +17,14 @@ Drivers (:mod:`.modal`, the ``bl_pkg`` pattern):
 """
 from __future__ import annotations
 
+import threading
 import time
 
 import bpy
 
 from .. import ADDON_ID
 from ..core import frames
+from ..core import scene as core_scene
 from ..core.jobs import Progress
 from ..core.log import Log
 from . import extract, settings_props
@@ -60,6 +62,47 @@ def _workers() -> int:
 # Progress-bar shares of the set-up: extraction fills [0, EXTRACT_SHARE], the scene preparation
 # and BVH build end at SETUP_SHARE, the core's passes fill the rest.
 EXTRACT_SHARE, SETUP_SHARE = 0.03, 0.05
+
+
+PREPARE_POLL_S = 0.05   # how often the "prepare" step looks up from its worker thread
+
+
+def prepared_job(make, fraction: float = None):
+    """Build a core job (``make()``: scene preparation, ray-tracer build) and its contact grid
+    on a worker thread, yielding ``Progress(fraction, "prepare: <what it is doing now>")`` every
+    :data:`PREPARE_POLL_S` while it runs; returns the job (``job = yield from ...``) or raises
+    what the build raised.
+
+    The set-up of a big scene is seconds of numpy and Embree work (a 640 k-vertex bake: 3.3 s);
+    run inline it froze the UI and Esc / Ctrl-C waited for it. Here the driver keeps stepping:
+    the status says which part runs (``core.scene.STAGES``), and a cancel closes this generator
+    at once; the abandoned thread touches no Blender data, finishes on its own and its job is
+    dropped."""
+    fraction = EXTRACT_SHARE if fraction is None else fraction
+    box = {}
+
+    def run():
+        try:
+            job = make()
+            sc = getattr(job, "scene", None)
+            if sc is not None and getattr(sc, "engine", None) is not None and hasattr(sc, "prepare_contact"):
+                sc.prepare_contact()          # else the first traced chunk builds it, blocking the driver
+            box["job"] = job
+        except BaseException as ex:  # noqa: BLE001 - handed to the driving thread
+            box["error"] = ex
+        finally:
+            core_scene.STAGES.pop(threading.get_ident(), None)
+
+    worker = threading.Thread(target=run, name="prt-prepare", daemon=True)
+    worker.start()
+    yield Progress(fraction, "prepare: preparing the scene", 0, 0.0)   # announced before any wait
+    while worker.is_alive():
+        worker.join(PREPARE_POLL_S)
+        stage = core_scene.STAGES.get(worker.ident) or "preparing the scene"
+        yield Progress(fraction, f"prepare: {stage}", 0, 0.0)
+    if "error" in box:
+        raise box["error"]
+    return box["job"]
 
 
 def job_steps(job, end: float = 1.0, stop_before_done: bool = False):
@@ -140,16 +183,17 @@ class BakeRunner(StepsRunner):
                 yield Progress(EXTRACT_SHARE * done / max(total, 1), f"extract {done}/{total}", 0, 0.0)
         finally:
             gather.close()
-        yield Progress(EXTRACT_SHARE, "prepare", 0, 0.0)
-        self.bake = self.make_job()
+        meshes = [i.mesh_input() for i in self.inputs]   # read here, on the driving thread
+        self.bake = yield from prepared_job(lambda: self.make_job(meshes))
         end = 1.0 - self.post_share()
         # with a post-pass the job's "done" is not the end
         yield from job_steps(self.bake, end, stop_before_done=end < 1.0)
         yield from self._post_steps(end)
 
-    def make_job(self):
-        """The core job over the extracted inputs (the product's ``make_job``)."""
-        return self.product.make_job([i.mesh_input() for i in self.inputs], self.core_settings, self.log)
+    def make_job(self, meshes):
+        """The core job over the extracted ``meshes`` (the product's ``make_job``; called on
+        :func:`prepared_job`'s worker thread: it must touch no Blender data)."""
+        return self.product.make_job(meshes, self.core_settings, self.log)
 
     def post_share(self) -> float:
         """The progress share of what follows the traced job (0: nothing follows)."""

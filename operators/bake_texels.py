@@ -42,6 +42,7 @@ class PRT_OT_bake_texels(modal.BakeModalMixin, bpy.types.Operator):
                                 description="Texels around each UV chart filled from the nearest baked texel (Extend)")
     supersample: settings_props.prop(_field("supersample"), name="Samples per Texel",
                                      description="An s × s grid of sample positions per texel, averaged")
+    overlap: settings_props.prop(_field("overlap"))
     ldprt_lobes: settings_props.prop(
         _field("ldprt"), name="LDPRT Lobes", max=None, soft_max=core_ldprt.MAX_LOBES,
         description="Also bake LDPRT maps: per lobe a tangent-space axis normal map and ZH coefficient images "
@@ -81,7 +82,7 @@ class PRT_OT_bake_texels(modal.BakeModalMixin, bpy.types.Operator):
             raise ValueError(f"resolution {self.resolution} is over the limit of "
                              f"{core_texel.texels.MAX_RESOLUTION} texels per side")
         texel = {"resolution": self.resolution, "margin": self.margin, "supersample": self.supersample,
-                 "ldprt": self.ldprt_lobes}
+                 "ldprt": self.ldprt_lobes, "overlap": self.overlap.lower()}
         receivers, high, cage = self._receivers(), (), None
         if self.selected_to_active:
             low = receivers[0] if receivers else getattr(context.view_layer.objects.active, "name", None)

@@ -142,7 +142,23 @@ def remove(obj) -> bool:
             cpu.remove_radiance(obj, p.writer)
     if hasattr(obj, "prt_preview"):
         obj.prt_preview.active = False
+    if had:
+        drop_unused_shared()
     return had
+
+
+def drop_unused_shared():
+    """Remove the shared preview groups no material uses any more, then the lighting images
+    (``.PRT SH Lighting`` and each group's ``image_tag`` images, e.g. LDPRT's ``.PRT LDPRT T*``)
+    no group uses: a group of 0 users is not saved but keeps its images in the file, and re-fits
+    at other lobe counts left one group per count."""
+    for ng in [g for g in bpy.data.node_groups if g.users == 0 and g.library is None
+               and g.get("prt_order") is not None]:
+        bpy.data.node_groups.remove(ng)
+    tags = {sh_image.TAG} | {t for t in (getattr(g, "image_tag", None) for g in GROUPS.values()) if t}
+    for img in [i for i in bpy.data.images if i.users == 0 and i.library is None
+                and any(i.get(t) is not None for t in tags)]:
+        bpy.data.images.remove(img)
 
 
 def clear_memo():

@@ -21,7 +21,7 @@ import dataclasses
 
 from ..preview import sh_image
 from ..runner import write_result  # noqa: F401  (the one write path: products.write_result)
-from ..storage import metadata, owner
+from ..storage import helpers, metadata, owner
 from ..storage.writer import stores_baked, stores_on  # noqa: F401
 from . import ldprt, sh_transfer, sh_transfer_texel, volume_sh
 from .base import BlenderProduct
@@ -121,6 +121,32 @@ def status(obj, kind: str = DEFAULT_KIND) -> Status:
     return Status(True, reason, text, details)
 
 
+def primary_kind(obj) -> str | None:
+    """The product that speaks for ``obj`` (``obj.prt.status``): the one its preview shows
+    (texel images over LDPRT over the transfer it was fitted to; a probe volume's own bake),
+    or None when it holds no bake of its own."""
+    baked = [k for k in baked_kinds(obj) if is_baked(obj, k)]
+    if not baked:
+        return None
+    return max(baked, key=lambda k: getattr(GROUPS.get(k), "preview_priority", 0))  # ties: registry order
+
+
+def object_status(obj) -> Status:
+    """One status for the whole object (``obj.prt.status``, ``baked``, ``stale``): its primary
+    product's (:func:`primary_kind`), so a posed LDPRT character is not "Stale" because the
+    transfer under its lobes was frozen in the rest pose, and a baked volume is baked."""
+    kind = primary_kind(obj)
+    if kind is None:   # not baked: the reason of the first product whose metadata it carries
+        kind = next((k for k, p in PRODUCTS.items() if stores_on(p.writer, obj) and p.writer.metadata(obj)),
+                    DEFAULT_KIND)
+        return status(obj, kind)
+    st = status(obj, kind)
+    others = [get(k).label for k in baked_kinds(obj) if k != kind and is_baked(obj, k)]
+    if others:
+        st.details = list(st.details) + [f"Also baked: {', '.join(others)}"]
+    return st
+
+
 # ---------------------------------------------------------------- file life cycle
 def _holders(obj):
     for p in PRODUCTS.values():
@@ -135,6 +161,7 @@ def after_load(data):
     triples = [t for obj in data.objects if obj.library is None and metadata.has_any(obj)
                for t in _holders(obj)]
     owner.restamp(triples)
+    helpers.drop_dead_helpers(data)   # files saved before deleted owners let go of theirs
 
 
 def before_save(data):
@@ -142,6 +169,7 @@ def before_save(data):
     the products' images (``before_save`` hooks: LDPRT's band images) and the transfer
     previews' lighting image are packed with their current pixels."""
     owner.refresh_names(data)
+    helpers.drop_dead_helpers(data)   # a helper read only by deleted objects is not saved
     for p in PRODUCTS.values():
         if p.before_save is not None:
             p.before_save()

@@ -11,7 +11,7 @@ import numpy as np
 
 from ....core import fileio, sh
 from ...export import (DOCUMENTATION, FORMAT_NAME, FORMAT_VERSION, FRAME_NOTE, GLTF_FRAME_NOTE, GLTF_OPTIONS,
-                       Exporter, _stem, export_gltf, lighting_section, safe_name)
+                       Exporter, _stem, bake_file, export_gltf, lighting_section, safe_name)
 from ...storage.writer import stores_baked
 from . import writer as transfer_writer
 
@@ -94,10 +94,12 @@ def export(context, objects, filepath: str, *, npz: bool = True, gltf: bool = Tr
                 name = f"{base}_{i}"
             used.add(name)
             path = f"{stem}.{name}.npz"
+            meta = {**data["meta"], "product": writer.kind, "order": data["order"], "convention": sh.convention(),
+                    "frame": "object", "source": FORMAT_NAME}
+            arrays = bake_file(obj.name, meta, {k: data[k] for k in ("positions", "normals", "faces", "transfer",
+                                                                     "matrix_world")})
             with fileio.atomic_path(path) as tmp:
-                np.savez_compressed(tmp, positions=data["positions"], normals=data["normals"],
-                                    faces=data["faces"], transfer=data["transfer"],
-                                    order=np.int32(data["order"]), matrix_world=data["matrix_world"])
+                np.savez_compressed(tmp, **arrays)
             entry["npz"] = os.path.basename(path)
         entries.append(entry)
     sidecar = {
@@ -111,7 +113,9 @@ def export(context, objects, filepath: str, *, npz: bool = True, gltf: bool = Tr
         "frame_note": FRAME_NOTE,
         "shading": "exit_radiance[v, c] = sum_i light[i, c] * transfer[v, i, c] (albedo/pi folded in)",
         "packing": {
-            "npz": "transfer (V, n^2, 3) float32: [vertex, coefficient l*l+l+m, channel rgb]",
+            "npz": "a core.cli bake file of one mesh: meshes [NAME], metadata (JSON), NAME/transfer (V, n^2, 3) "
+                   "float32 [vertex, coefficient l*l+l+m, channel rgb], NAME/positions, NAME/normals, NAME/faces, "
+                   "NAME/matrix_world (core.cli relight reads it as it is)",
             "attributes": "POINT FLOAT_COLOR _prt_t{c}_{k}: coefficients 4k..4k+3 of channel c "
                           "(x,y,z,w = r,g,b,a), zero padded",
             "gltf": "VEC4 FLOAT vertex attributes _PRT_T{C}_{K} (same layout; names upper-cased)",

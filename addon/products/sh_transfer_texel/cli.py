@@ -1,7 +1,7 @@
 """The headless command's texel options (``addon/cli.py``): ``--target image`` and its settings.
 
 ``prt-bake SCENE.blend --objects A --target image --uv UVMap --resolution 1024 --margin 8
-[--supersample S] [--texel-storage packed|file] [--ldprt K] ... --preview --output OUT.blend`` bakes the
+[--supersample S] [--overlap error|first] [--texel-storage packed|file] [--ldprt K] ... --preview --output OUT.blend`` bakes the
 receivers' SH transfer into float images over the UV map (product ``sh_transfer_texel``,
 :class:`addon.texel_runner.TexelRunner`) instead of per vertex; ``--preview`` then gives them
 the texel-image preview (with ``--ldprt K``: LDPRT maps, previewed through a Normal Map node). The options are checked before the file is opened (:func:`check`:
@@ -14,7 +14,7 @@ from ....core import texel, texels
 from . import runner as texel_runner
 
 TARGET = "image"          # --target image: the surface bake goes into images (addon/cli.py)
-OPTIONS = ("resolution", "margin", "supersample", "cage")   # the texel FIELDS offered here
+OPTIONS = ("resolution", "margin", "supersample", "overlap", "cage")   # the texel FIELDS offered here
 
 
 def _field(name):
@@ -49,6 +49,8 @@ def texel_settings(args) -> dict:
         out["margin"] = args.margin
     if args.supersample is not None:
         out["supersample"] = args.supersample
+    if getattr(args, "overlap", None) is not None:
+        out["overlap"] = args.overlap
     return out
 
 
@@ -56,7 +58,7 @@ def check(args) -> str:
     """A usage problem of the texel options ('' when there is none)."""
     image = args.target == TARGET
     if not image:
-        given = [f"--{n}" for n in ("resolution", "margin", "supersample") if getattr(args, n) is not None]
+        given = [f"--{n}" for n in ("resolution", "margin", "supersample", "overlap") if getattr(args, n) is not None]
         if args.uv:
             given.append("--uv")
         if args.selected_to_active is not None:
