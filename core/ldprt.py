@@ -222,20 +222,43 @@ def _sq_error(resid):
     return np.einsum("vij,vij->v", resid, resid)
 
 
-def _refine(s, t, order, iterations):
-    """Joint LM refinement of all axes (V, K, 3) for transfer t (V, n², 3)."""
+def _refine(s, t, order, iterations, target=None, mu=None, stop=None):
+    """Joint LM refinement of all axes (V, K, 3) for transfer t (V, n², 3).
+
+    With ``target`` (V, K, 3) unit axes and ``mu`` (V, K) weights, the objective gains the
+    smoothness term ``Σ_k mu_k ‖s_k − target_k‖²`` (the coherence pass: its Gauss–Newton
+    Hessian in the tangent-plane angles is ``mu_k I``). Returns the axes, ``G`` and the
+    squared data error (without the smoothness term). ``stop``: a callable polled once per
+    iteration; true ends the fit with :class:`Stopped`.
+    """
     V, K, _ = s.shape
     Y = _basis(s, order)
     G, resid, inv = _solve(Y, t, order, s)
     err = _sq_error(resid)
+
+    def penalty(ax, rows):
+        if target is None:
+            return 0.0
+        d = ax - target[rows]
+        return (mu[rows] * np.einsum("vki,vki->vk", d, d)).sum(axis=1)
+
+    every = np.arange(V)
+    obj = err + penalty(s, every)
     lam = np.full(V, _LM_START)
     active = np.ones(V, dtype=bool)
     for _ in range(iterations):
-        idx = np.flatnonzero(active & (err > 0))
+        if stop is not None and stop():
+            raise Stopped()
+        idx = np.flatnonzero(active & (obj > 0))
         if len(idx) == 0:
             break
         JtJ, g, t1, t2 = _normal_equations(s[idx], Y[idx], G[idx], [None] + [a[idx] for a in inv[1:]],
                                            resid[idx], order)
+        if target is not None:
+            d = s[idx] - target[idx]
+            m = mu[idx]
+            g += np.stack([m * np.einsum("vki,vki->vk", d, t1), m * np.einsum("vki,vki->vk", d, t2)], 2).reshape(len(idx), -1)
+            JtJ += np.repeat(m, 2, axis=1)[:, :, None] * np.eye(2 * K)
         diag = np.einsum("vii->vi", JtJ)
         M = JtJ + (lam[idx, None] * (diag + 1e-12))[:, :, None] * np.eye(2 * K)
         delta = -np.linalg.solve(M, g[:, :, None])[:, :, 0]  # (n, 2K)
@@ -245,11 +268,12 @@ def _refine(s, t, order, iterations):
         Y_new = _basis(s_new, order)
         G_new, resid_new, inv_new = _solve(Y_new, t[idx], order, s_new)
         err_new = _sq_error(resid_new)
-        better = err_new < err[idx]
-        settled = better & (err[idx] - err_new <= _CONVERGED * err[idx])
+        obj_new = err_new + penalty(s_new, idx)
+        better = obj_new < obj[idx]
+        settled = better & (obj[idx] - obj_new <= _CONVERGED * obj[idx])
         acc = idx[better]
-        s[acc], Y[acc], G[acc], resid[acc], err[acc] = s_new[better], Y_new[better], G_new[better], \
-            resid_new[better], err_new[better]
+        s[acc], Y[acc], G[acc], resid[acc], err[acc], obj[acc] = s_new[better], Y_new[better], G_new[better], \
+            resid_new[better], err_new[better], obj_new[better]
         for a, a_new in zip(inv[1:], inv_new[1:]):
             a[acc] = a_new[better]
         lam[acc] *= _LM_DOWN
@@ -257,6 +281,10 @@ def _refine(s, t, order, iterations):
         # converged: an accepted step that changed nothing measurable, or damping gone huge
         active[idx[settled | (lam[idx] > 1e8)]] = False
     return s, G, err
+
+
+class Stopped(Exception):
+    """A fit ended early by its ``stop`` callable (the job was cancelled)."""
 
 
 def _linear_axis(t, fallback):
@@ -303,21 +331,26 @@ _STARTS = np.array([[0, 1, _PHI], [0, -1, _PHI], [1, _PHI, 0], [-1, _PHI, 0], [_
                    dtype=np.float64) / math.sqrt(1.0 + _PHI * _PHI)
 
 
-def _best_new_axis(s, resid, t, order):
+def _best_new_axis(s, resid, t, order, fallback=None):
     """Axes (V, K+1, 3): the current ones plus the start for a new lobe that gives the lowest
-    least-squares error among the residual's linear and band-2 axes and fixed directions."""
-    V = len(t)
-    cands = [_linear_axis(resid, s[:, 0])]
+    least-squares error among the residual's linear and band-2 axes and the global search's
+    best directions (:func:`_search_axes`)."""
+    fb = s[:, 0] if fallback is None else fallback
+    cands = [_linear_axis(resid, fb)]
     if order >= 3:
-        cands.append(_band2_axis(resid, s[:, 0]))
-    cands.extend(np.broadcast_to(d, (V, 3)) for d in _STARTS)
-    best, best_err = None, np.full(V, np.inf)
+        cands.append(_band2_axis(resid, fb))
+    found = _search_axes(resid, order, SEARCH_TOP)
+    cands.extend(found[:, j] for j in range(found.shape[1]))
+    best, best_err = None, None
     for c in cands:
         trial = np.concatenate([s, c[:, None, :]], axis=1)
         _, r, _ = _solve(_basis(trial, order), t, order, trial)
         e = _sq_error(r)
+        if best is None:
+            best, best_err = trial, e
+            continue
         better = e < best_err
-        best = trial if best is None else np.where(better[:, None, None], trial, best)
+        best = np.where(better[:, None, None], trial, best)
         best_err = np.where(better, e, best_err)
     return best
 
@@ -335,20 +368,74 @@ def _canonical_sign(s, G, normals):
     return s, G
 
 
-def _fit_block(t, order, lobes, iterations, fallback):
+def _hemisphere(n):
+    """``n`` near-uniform unit directions on the upper hemisphere (a Fibonacci spiral): the
+    global search's candidates (a lobe and its antipode are the same lobe)."""
+    i = np.arange(n) + 0.5
+    z = i / n
+    r = np.sqrt(1.0 - z * z)
+    phi = i * math.pi * (3.0 - math.sqrt(5.0))
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], 1)
+
+
+# Global search for each added lobe: the matching-pursuit score of every candidate direction
+# d on the current residual r, Σ_l (4π/(2l+1)) Σ_c (Y_l(d)·r_lc)² (the error decrease of the
+# new lobe alone, the other lobes' coefficients held), then the SEARCH_TOP best candidates
+# (and the residual's linear / band-2 axes) by the exact joint least-squares error. The score
+# is a quadratic form in Y_l(d): Σ_l Y_l(d)ᵀ (Σ_c r_lc r_lcᵀ) Y_l(d), so one matrix product
+# (V, pairs) @ (pairs, D) over the upper-triangle pairs (i ≤ j) of every band scores all
+# directions of all vertices (no (D, V, 3) temporaries).
+SEARCH_DIRS = 256
+SEARCH_TOP = 3
+_SEARCH_BLOCK = 4096  # vertices per score block (bounds the (vertices, dirs) score matrix)
+_SEARCH = _hemisphere(SEARCH_DIRS)
+_SEARCH_FORMS: dict = {}
+
+
+def _search_form(order):
+    """(pairs, D) float32 weights ``w_ij Y_i(d) Y_j(d)`` and the pair indices (i, j) of bands 1..n−1."""
+    if order not in _SEARCH_FORMS:
+        Yd = sh.eval_basis(_SEARCH, order)  # (D, n²)
+        ii, jj, w = [], [], []
+        for l in range(1, order):
+            idx = np.arange(l * l, (l + 1) * (l + 1))
+            i, j = np.triu_indices(len(idx))
+            ii.append(idx[i])
+            jj.append(idx[j])
+            w.append(np.where(i == j, 1.0, 2.0) * 4.0 * math.pi / (2 * l + 1))
+        ii, jj, w = np.concatenate(ii), np.concatenate(jj), np.concatenate(w)
+        _SEARCH_FORMS[order] = (np.ascontiguousarray((w[:, None] * Yd[:, ii].T * Yd[:, jj].T).astype(np.float32)), ii, jj)
+    return _SEARCH_FORMS[order]
+
+
+def _search_axes(resid, order, top):
+    """The ``top`` best candidate directions (V, top, 3) for a new lobe on residual (V, n², 3)."""
+    V = len(resid)
+    form, ii, jj = _search_form(order)
+    out = np.empty((V, top), np.int64)
+    for a in range(0, V, _SEARCH_BLOCK):
+        b = min(V, a + _SEARCH_BLOCK)
+        r = resid[a:b]
+        M = np.einsum("vic,vic->vi", r[:, ii, :], r[:, jj, :]).astype(np.float32)  # (V, pairs)
+        score = M @ form  # (V, D)
+        out[a:b] = np.argpartition(score, len(_SEARCH) - top, axis=1)[:, -top:]
+    return _SEARCH[out]
+
+
+def _fit_block(t, order, lobes, iterations, fallback, stop=None, raw=False):
     V = len(t)
     norm2 = np.einsum("vij,vij->v", t, t)
-    s = _linear_axis(t, fallback)[:, None, :]
+    s = _best_new_axis(np.zeros((V, 0, 3)), t, t, order, fallback)
     # One lobe converges in a few steps from the optimal linear direction (measured on the
     # bunny at order 4: 3 steps reach the 12-step error to 1e-6); the same count in every fit,
     # so the K-lobe fit still contains the 1-lobe fit exactly.
-    best_s, G, err = _refine(s.copy(), t, order, min(iterations, SINGLE_LOBE_ITERATIONS))
+    best_s, G, err = _refine(s.copy(), t, order, min(iterations, SINGLE_LOBE_ITERATIONS), stop=stop)
     for k in range(2, lobes + 1):
         _, resid, _ = _solve(_basis(best_s, order), t, order, best_s)
         s_init = _best_new_axis(best_s, resid, t, order)
         # Every lobe count gets the same refinement, so the K−1 stage inside a K-lobe fit is
         # the (K−1)-lobe fit itself and the error never increases with K across fits.
-        s_k, G_k, err_k = _refine(s_init, t, order, iterations)
+        s_k, G_k, err_k = _refine(s_init, t, order, iterations, stop=stop)
         worse = err_k > err
         # never worse than K−1 lobes: keep that fit plus a zero lobe (on the first axis)
         keep_s = np.concatenate([best_s, best_s[:, :1]], axis=1)
@@ -357,33 +444,66 @@ def _fit_block(t, order, lobes, iterations, fallback):
         G = np.where(worse[:, None, None, None], keep_G, G_k)
         err = np.where(worse, err, err_k)
     best_s, G = _canonical_sign(best_s, G, fallback)
-    z = G / zh_scales(order)[None, None, :, None]
-    rel = np.sqrt(np.divide(err, norm2, out=np.zeros(V), where=norm2 > 0))
-    return best_s, z, rel
+    if raw:
+        return best_s, G, err
+    return _finish(best_s, G, err, t, order)
 
 
-def fit(transfer, lobes: int = 1, iterations: int = 6, normals=None):
-    """Fit ``lobes`` ZH lobes per vertex.
-
-    transfer : (V, n², 3) SH transfer (any frame; the axes come out in the same frame).
-    normals : (V, 3) or None, fallback axes where the transfer has no direction (zero rows).
-    Returns ``axes (V, K, 3) float32, zh (V, K, n, 3) float32, error (V,) float32``.
-    """
-    t, order = check_inputs(transfer, lobes)
-    V = len(t)
+def _fallback_axes(normals, V):
     fallback = np.tile([0.0, 0.0, 1.0], (V, 1)) if normals is None else np.asarray(normals, dtype=np.float64)
     if fallback.shape != (V, 3):
         raise ValueError(f"normals must have shape {(V, 3)}, got {fallback.shape}")
     fb_norm = np.linalg.norm(fallback, axis=1, keepdims=True)
-    fallback = np.where(fb_norm > 0, fallback / np.where(fb_norm > 0, fb_norm, 1.0), [0.0, 0.0, 1.0])
-    axes = np.zeros((V, lobes, 3), np.float32)
-    zh = np.zeros((V, lobes, order, 3), np.float32)
-    err = np.zeros(V, np.float32)
+    return np.where(fb_norm > 0, fallback / np.where(fb_norm > 0, fb_norm, 1.0), [0.0, 0.0, 1.0])
+
+
+def _finish(s, G, err2, t, order):
+    """float32 ``axes, zh, error`` from the fit's float64 state."""
+    norm2 = np.einsum("vij,vij->v", t, t)
+    z = G / zh_scales(order)[None, None, :, None]
+    rel = np.sqrt(np.divide(err2, norm2, out=np.zeros(len(t)), where=norm2 > 0))
+    return s.astype(np.float32), z.astype(np.float32), rel.astype(np.float32)
+
+
+def fit(transfer, lobes: int = 1, iterations: int = FIELDS[1].default, normals=None, faces=None, edges=None,
+        stop=None):
+    """Fit ``lobes`` ZH lobes per vertex.
+
+    transfer : (V, n², 3) SH transfer (any frame; the axes come out in the same frame).
+    normals : (V, 3) or None, fallback axes where the transfer has no direction (zero rows).
+    faces : (F, 3) triangles over the V vertices (or ``edges`` (E, 2), e.g.
+    :func:`core.ldprt_coherent.grid_edges` for texels), or None: with a graph the lobes are
+    made spatially coherent (:mod:`core.ldprt_coherent`: consistent order and sign, warm starts
+    from the neighbours, each vertex within ``TOLERANCE`` of its independent optimum);
+    without one every vertex is fitted on its own.
+    stop : a callable polled between iterations; true raises :class:`Stopped`.
+    Returns ``axes (V, K, 3) float32, zh (V, K, n, 3) float32, error (V,) float32``.
+    """
+    t, order = check_inputs(transfer, lobes)
+    V = len(t)
+    fallback = _fallback_axes(normals, V)
+    graph = _graph(faces, edges, V)
+    s = np.zeros((V, lobes, 3))
+    G = np.zeros((V, lobes, order, 3))
+    err2 = np.zeros(V)
     for a in range(0, V, _CHUNK):
         b = min(V, a + _CHUNK)
-        s_, z_, e_ = _fit_block(t[a:b], order, lobes, int(iterations), fallback[a:b])
-        axes[a:b], zh[a:b], err[a:b] = s_, z_, e_
-    return axes, zh, err
+        s[a:b], G[a:b], err2[a:b] = _fit_block(t[a:b], order, lobes, int(iterations), fallback[a:b], stop, raw=True)
+    if graph is not None and lobes > 0:
+        from . import ldprt_coherent
+
+        ldprt_coherent.cohere(graph, t, s, G, err2, order, faces=faces, stop=stop)
+    return _finish(s, G, err2, t, order)
+
+
+def _graph(faces, edges, V):
+    from . import ldprt_coherent
+
+    if faces is not None:
+        return ldprt_coherent.Graph(ldprt_coherent.edges_from_faces(faces, V), V)
+    if edges is not None:
+        return ldprt_coherent.Graph(edges, V)
+    return None
 
 
 def to_sh(axes, zh) -> np.ndarray:

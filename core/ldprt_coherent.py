@@ -1,0 +1,504 @@
+"""Spatially coherent LDPRT lobes: neighbours carry the same lobes, so interpolation works.
+
+A per-vertex (or per-texel) fit (:func:`core.ldprt.fit` without a graph) picks, at each point
+independently, one of several near-equivalent lobe sets: another order of the lobes, the other
+sign convention ``(s, z_l) ~ (−s, (−1)^l z_l)``, or a different split of the same function into
+lobes (K lobes at order n are not unique where the fit is nearly exact). A triangle (or a
+bilinear texel lookup) then blends unrelated lobes — the interpolated axes and coefficients are
+not a lobe set of the interpolated transfer. Given the mesh graph, :func:`cohere` makes the lobes
+coherent in three steps:
+
+1. **Order and sign by traversal.** Breadth-first over the graph from one seed per connected
+   part (its lowest-index vertex, lobes sorted by energy, the per-vertex sign rule), each
+   vertex takes the permutation of its lobes that best matches its already-visited
+   neighbours' lobes (axes compared by ``|s·r|``, weighted by the lobes' energies
+   ``‖c_l z_l‖²`` over bands ≥ 1) and the sign whose axis agrees with theirs (``s·r ≥ 0``). A
+   lobe without energy (the zero lobe of a vertex that K−1 lobes already fit) takes the
+   neighbours' axis.
+2. **Warm start from the neighbours, with a smoothness term** (``SWEEPS`` Jacobi sweeps, all
+   vertices at once): each vertex whose axes differ from its neighbours' energy-weighted mean
+   axes ``r_k`` by more than ``MISALIGNED`` is refitted by the variable-projection
+   Levenberg–Marquardt of :mod:`core.ldprt`, started *at* ``r_k`` (the neighbours' split of
+   the function), minimising ``‖t − t̂‖² + SMOOTHNESS ‖t‖² Σ_k w_k ‖s_k − r_k‖²`` (``w_k``
+   the lobe's share of the energy).
+3. **Tolerance.** The refit replaces the vertex's lobes only if it lowers that objective and
+   its relative L2 fit error stays within ``TOLERANCE`` (absolute, on the relative error) of
+   the vertex's independent optimum: coherence never costs any vertex more than 0.3 % of its
+   transfer.
+
+Band 0 is the same for every axis, so how it is split between lobes does not matter: it
+interpolates exactly whatever the lobes do.
+
+The figure of merit, :func:`triangle_coherence`: per triangle, the relative L2 error (over the
+sphere) of the *interpolated lobes* at the centroid — axes averaged and normalised, coefficients
+averaged, as the preview's rasteriser and Normal Map node do — against the interpolated
+transfer. A coherent fit keeps it near the vertices' own fit error; incoherent lobes show up as
+triangles far above it.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+
+TOLERANCE = 0.003
+SMOOTHNESS = 0.05
+SWEEPS = 2
+SWEEP_ITERATIONS = 4
+REFIT = True
+ENERGY_LIMIT = 1.25  # lobe energies (bands >= 1) summed, relative to the transfer's: a refit may not exceed it
+MISALIGNED = 1.0 - math.cos(math.radians(1.0))  # energy-weighted mean (1 − |s·r|) above which a vertex is refitted
+
+
+# ---------------------------------------------------------------- graphs
+def edges_from_faces(faces, count: int) -> np.ndarray:
+    """Unique undirected edges (E, 2) int64 of triangles (F, 3) over ``count`` vertices."""
+    f = np.asarray(faces, dtype=np.int64)
+    if f.size == 0:
+        return np.zeros((0, 2), np.int64)
+    if f.ndim != 2 or f.shape[1] < 2:
+        raise ValueError(f"faces must have shape (F, 3), got {f.shape}")
+    if f.min() < 0 or f.max() >= count:
+        raise ValueError(f"faces index vertices outside 0..{count - 1}")
+    k = f.shape[1]
+    e = np.concatenate([f[:, [i, (i + 1) % k]] for i in range(k)])
+    e = np.sort(e, axis=1)
+    e = e[e[:, 0] != e[:, 1]]
+    return np.unique(e, axis=0)
+
+
+def grid_edges(rows, width: int, height: int) -> np.ndarray:
+    """Edges (E, 2) between 4-neighbouring texels of an image: ``rows`` are the flat texel
+    indices (y · width + x) of the fitted texels, the edges index into ``rows``. Texture-space
+    neighbours are what a bilinear lookup blends (across UV-island borders too)."""
+    rows = np.asarray(rows, dtype=np.int64)
+    where = np.full(width * height, -1, np.int64)
+    where[rows] = np.arange(len(rows))
+    x, y = rows % width, rows // width
+    out = []
+    for dx, dy in ((1, 0), (0, 1)):
+        ok = (x + dx < width) & (y + dy < height)
+        j = np.where(ok, where[np.where(ok, rows + dx + dy * width, 0)], -1)
+        keep = j >= 0
+        out.append(np.stack([np.arange(len(rows))[keep], j[keep]], 1))
+    return np.concatenate(out) if out else np.zeros((0, 2), np.int64)
+
+
+class Graph:
+    """CSR adjacency of an undirected graph over ``count`` nodes."""
+
+    def __init__(self, edges, count: int):
+        e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+        if len(e) and (e.min() < 0 or e.max() >= count):
+            raise ValueError(f"edges index nodes outside 0..{count - 1}")
+        u = np.concatenate([e[:, 0], e[:, 1]])
+        w = np.concatenate([e[:, 1], e[:, 0]])
+        o = np.lexsort((w, u))
+        self.src, self.nbr = u[o], w[o]
+        self.indptr = np.concatenate([[0], np.cumsum(np.bincount(self.src, minlength=count))])
+        self.count = count
+
+    def components(self) -> np.ndarray:
+        """Per node the lowest node index of its connected part (min-label propagation with
+        pointer jumping: a few dozen vectorised sweeps even on long meshes)."""
+        label = np.arange(self.count)
+        if len(self.nbr) == 0:
+            return label
+        deg = np.diff(self.indptr)
+        has = deg > 0
+        starts = self.indptr[:-1][has]
+        while True:
+            m = label.copy()
+            m[has] = np.minimum(m[has], np.minimum.reduceat(label[self.nbr], starts))
+            # hook each label's root to the smallest label seen at any of its members
+            np.minimum.at(m, label, m)
+            while True:  # shortcut: follow labels to their roots
+                nxt = m[m]
+                if np.array_equal(nxt, m):
+                    break
+                m = nxt
+            if np.array_equal(m, label):
+                return label
+            label = m
+
+    def layers(self):
+        """Breadth-first layers (list of node arrays) from every part's lowest-index node at once."""
+        comp = self.components()
+        visited = np.zeros(self.count, bool)
+        frontier = np.flatnonzero(comp == np.arange(self.count))
+        out = []
+        while len(frontier):
+            visited[frontier] = True
+            out.append(frontier)
+            a, b = self.indptr[frontier], self.indptr[frontier + 1]
+            cnt = b - a
+            if cnt.sum() == 0:
+                break
+            idx = np.repeat(a - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt) + np.arange(cnt.sum())
+            cand = np.unique(self.nbr[idx])
+            frontier = cand[~visited[cand]]
+        return out
+
+
+# ---------------------------------------------------------------- lobes
+def _energy(G, order):
+    """Per lobe the SH energy ‖c_l z_l Y_l(s)‖² over bands ≥ 1: Σ_lc G_lc² (2l+1)/4π (V, K)."""
+    w = np.array([(2 * l + 1) / (4.0 * math.pi) for l in range(order)])
+    w[0] = 0.0
+    return np.einsum("vklc,l->vk", G * G, w)
+
+
+_PARITY: dict = {}
+
+
+def _flip(s, G, mask):
+    """(s, G_l) → (−s, (−1)^l G_l) where ``mask`` (V, K)."""
+    n = G.shape[2]
+    if n not in _PARITY:
+        _PARITY[n] = np.where(np.arange(n) % 2 == 1, -1.0, 1.0)
+    s = np.where(mask[..., None], -s, s)
+    G = np.where(mask[:, :, None, None], G * _PARITY[n][None, None, :, None], G)
+    return s, G
+
+
+def _neighbour_axes(graph, s, E, rows):
+    """Energy-weighted sum (len(rows), K, 3) of the neighbours' axes, each lobe k's neighbours
+    sign-aligned to the node's own axis k."""
+    a, b = graph.indptr[rows], graph.indptr[rows + 1]
+    cnt = b - a
+    total = int(cnt.sum())
+    R = np.zeros((len(rows), s.shape[1], 3))
+    if total == 0:
+        return R
+    owner = np.repeat(np.arange(len(rows)), cnt)
+    idx = np.repeat(a - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt) + np.arange(total)
+    w = graph.nbr[idx]
+    sw = s[w]
+    dots = np.einsum("eki,eki->ek", sw, s[rows][owner])
+    contrib = sw * (np.sqrt(E[w]) * np.where(dots < 0, -1.0, 1.0))[..., None]
+    np.add.at(R, owner, contrib)
+    return R
+
+
+def _lobe_distance(s1, G1, s2, G2, order):
+    """Per pair and lobe the squared SH distance between lobes (s1_k, G1_k) and (s2_k, G2_k),
+    bands ≥ 1: Σ_l (2l+1)/4π (|G1_l|² + |G2_l|² − 2 G1_l·G2_l P_l(s1·s2)) (addition theorem)."""
+    x = np.clip(np.einsum("...ki,...ki->...k", s1, s2), -1.0, 1.0)
+    out = np.zeros(x.shape)
+    p_prev, p = np.ones_like(x), x
+    for l in range(1, order):
+        if l >= 2:
+            p_prev, p = p, ((2 * l - 1) * x * p - (l - 1) * p_prev) / l
+        g1, g2 = G1[..., l, :], G2[..., l, :]
+        out += (2 * l + 1) / (4.0 * math.pi) * ((g1 * g1).sum(-1) + (g2 * g2).sum(-1) - 2.0 * (g1 * g2).sum(-1) * p)
+    return np.maximum(out, 0.0)
+
+
+def _match(own_s, own_G, own_E, R, perms):
+    """Lobe permutation and sign of each node's lobes (n, K, ...) that best matches the
+    reference axes R (n, K, 3) (energy-weighted neighbour sums)."""
+    K = own_s.shape[1]
+    D = np.abs(np.einsum("nia,nka->nik", own_s, R)) * np.sqrt(own_E)[:, :, None]  # own i vs ref k
+    score = D[:, perms, np.arange(K)].sum(axis=2)  # (n, P): Σ_k D[own perm[k], ref k]
+    p = perms[np.argmax(score, axis=1)]  # (n, K)
+    s_r = np.take_along_axis(own_s, p[..., None], 1)
+    G_r = np.take_along_axis(own_G, p[..., None, None], 1)
+    E_r = np.take_along_axis(own_E, p, 1)
+    s_r, G_r = _flip(s_r, G_r, np.einsum("nki,nki->nk", s_r, R) < 0)
+    Rn = np.linalg.norm(R, axis=2)
+    empty = (E_r <= 0) & (Rn > 0)  # a lobe without energy: the neighbours' axis
+    s_r = np.where(empty[..., None], R / np.where(Rn > 0, Rn, 1.0)[..., None], s_r)
+    return s_r, G_r, E_r
+
+
+def _pairs(graph, rows, mask=None):
+    """(owner index into rows, neighbour node) of every edge from ``rows``; only neighbours
+    where ``mask`` if given."""
+    a, b = graph.indptr[rows], graph.indptr[rows + 1]
+    cnt = b - a
+    owner = np.repeat(np.arange(len(rows)), cnt)
+    idx = np.repeat(a - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt) + np.arange(int(cnt.sum()))
+    w = graph.nbr[idx]
+    if mask is not None:
+        keep = mask[w]
+        owner, w = owner[keep], w[keep]
+    return owner, w
+
+
+def _mismatch(s_r, G_r, owner, w, s, G, order, n):
+    """Per node Σ over its (given) neighbours and lobes of the lobe distance."""
+    d = _lobe_distance(s_r[owner], G_r[owner], s[w], G[w], order).sum(axis=1)
+    return np.bincount(owner, weights=d, minlength=n)
+
+
+def propagate(graph, t, s, G, err2, order, iterations=SWEEP_ITERATIONS, stop=None):
+    """Steps 1–3 in one breadth-first traversal, in place (module docstring)."""
+    from . import ldprt
+
+    V, K, _ = s.shape
+    E = _energy(G, order)
+    norm2 = np.einsum("vij,vij->v", t, t)
+    band_norm2 = np.einsum("vij,vij->v", t[:, 1:], t[:, 1:])
+    err_ind = np.sqrt(np.divide(err2, norm2, out=np.zeros(V), where=norm2 > 0))
+    perms = np.array(list(itertools.permutations(range(K))))  # (P, K)
+    done = np.zeros(V, bool)
+    for layer in graph.layers():
+        if stop is not None and stop():
+            raise ldprt.Stopped()
+        owner, w = _pairs(graph, layer, done)
+        has = np.bincount(owner, minlength=len(layer)) > 0
+        seeds, rest = layer[~has], layer[has]
+        if len(seeds):  # lobes by energy, strongest first; sign: the per-vertex rule already applied
+            o = np.argsort(-E[seeds], axis=1, kind="stable")
+            s[seeds] = np.take_along_axis(s[seeds], o[..., None], 1)
+            G[seeds] = np.take_along_axis(G[seeds], o[..., None, None], 1)
+            E[seeds] = np.take_along_axis(E[seeds], o, 1)
+        if len(rest):
+            owner, w = _pairs(graph, rest, done)
+            R = np.zeros((len(rest), K, 3))
+            np.add.at(R, owner, s[w] * np.sqrt(E[w])[..., None])
+            s_o, G_o, E_o = _match(s[rest], G[rest], E[rest], R, perms)
+            if K > 1 and REFIT:
+                Rn = np.linalg.norm(R, axis=2)
+                target = np.where((Rn > 0)[..., None], R / np.where(Rn > 0, Rn, 1.0)[..., None], s_o)
+                tt = t[rest]
+                s_c, G_c, e_c = ldprt._refine(target.copy(), tt, order, iterations, stop=stop)
+                E_c = _energy(G_c, order)
+                s_c, G_c, E_c = _match(s_c, G_c, E_c, R, perms)
+                rel_c = np.sqrt(np.divide(e_c, norm2[rest], out=np.zeros(len(rest)), where=norm2[rest] > 0))
+                m_o = _mismatch(s_o, G_o, owner, w, s, G, order, len(rest))
+                m_c = _mismatch(s_c, G_c, owner, w, s, G, order, len(rest))
+                limit = np.maximum(E_o.sum(axis=1), ENERGY_LIMIT * band_norm2[rest])
+                take = (m_c < m_o) & (rel_c <= err_ind[rest] + TOLERANCE) & (E_c.sum(axis=1) <= limit)
+                s_o = np.where(take[:, None, None], s_c, s_o)
+                G_o = np.where(take[:, None, None, None], G_c, G_o)
+                E_o = np.where(take[:, None], E_c, E_o)
+                err2[rest] = np.where(take, e_c, err2[rest])
+            s[rest], G[rest], E[rest] = s_o, G_o, E_o
+        done[layer] = True
+    return s, G, err2
+
+
+def _has_done_neighbour(graph, rows, done):
+    a, b = graph.indptr[rows], graph.indptr[rows + 1]
+    cnt = b - a
+    if cnt.sum() == 0:
+        return np.zeros(len(rows), bool)
+    owner = np.repeat(np.arange(len(rows)), cnt)
+    idx = np.repeat(a - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt) + np.arange(cnt.sum())
+    return np.bincount(owner, weights=done[graph.nbr[idx]].astype(float), minlength=len(rows)) > 0
+
+
+def _visited_axes(graph, s, E, rows, done):
+    """Energy-weighted sum of the already-visited neighbours' (consistent) axes per lobe."""
+    a, b = graph.indptr[rows], graph.indptr[rows + 1]
+    cnt = b - a
+    owner = np.repeat(np.arange(len(rows)), cnt)
+    idx = np.repeat(a - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt) + np.arange(cnt.sum())
+    w = graph.nbr[idx]
+    keep = done[w]
+    owner, w = owner[keep], w[keep]
+    R = np.zeros((len(rows), s.shape[1], 3))
+    np.add.at(R, owner, s[w] * np.sqrt(E[w])[..., None])
+    return R
+
+
+def sweep(graph, t, s, G, err2, err_ind, order, rows, iterations=SWEEP_ITERATIONS, stop=None):
+    """Step 2 and 3 for nodes ``rows`` against the current state ``s, G, err2`` (not changed).
+
+    t : (V, n², 3) transfer; err2 : (V,) squared data error of the current lobes; err_ind : (V,)
+    relative error of the independent optimum. Returns ``(rows, s, G, err2)`` for the rows that
+    changed.
+    """
+    from . import ldprt
+
+    K = s.shape[1]
+    E = _energy(G, order)
+    R = _neighbour_axes(graph, s, E, rows)
+    Rn = np.linalg.norm(R, axis=2)
+    own = s[rows]
+    target = np.where((Rn > 0)[..., None], R / np.where(Rn > 0, Rn, 1.0)[..., None], own)
+    Er = E[rows]
+    share = Er / np.maximum(Er.sum(axis=1, keepdims=True), 1e-300)
+    mis = (share * (1.0 - np.abs(np.einsum("nki,nki->nk", own, target)))).sum(axis=1)
+    pick = np.flatnonzero(mis > MISALIGNED)
+    empty = np.zeros((0,), np.int64)
+    if len(pick) == 0:
+        return empty, s[empty], G[empty], err2[empty]
+    r = rows[pick]
+    tt = t[r]
+    norm2 = np.einsum("vij,vij->v", tt, tt)
+    mu = SMOOTHNESS * norm2[:, None] * share[pick]
+    tg = target[pick]
+    s_new, G_new, e_new = ldprt._refine(tg.copy(), tt, order, iterations, tg, mu, stop)
+    d_new, d_cur = s_new - tg, own[pick] - tg
+    obj_new = e_new + (mu * np.einsum("nki,nki->nk", d_new, d_new)).sum(axis=1)
+    obj_cur = err2[r] + (mu * np.einsum("nki,nki->nk", d_cur, d_cur)).sum(axis=1)
+    rel_new = np.sqrt(np.divide(e_new, norm2, out=np.zeros(len(r)), where=norm2 > 0))
+    # no cancelling lobes: nearly parallel axes with large opposite coefficients fit as well,
+    # but interpolate badly (a small axis change leaves a large difference uncancelled)
+    band_norm2 = np.einsum("vij,vij->v", tt[:, 1:], tt[:, 1:])
+    limit = np.maximum(Er[pick].sum(axis=1), ENERGY_LIMIT * band_norm2)
+    ok = (obj_new < obj_cur) & (rel_new <= err_ind[r] + TOLERANCE) & (_energy(G_new, order).sum(axis=1) <= limit)
+    s_new, G_new = _flip(s_new, G_new, np.einsum("nki,nki->nk", s_new, tg) < 0)
+    return r[ok], s_new[ok], G_new[ok], e_new[ok]
+
+
+def colour_classes(graph) -> list:
+    """Independent sets covering the graph (no two nodes of a set are neighbours), by the
+    Jones–Plassmann rule with deterministic priorities: the nodes of a set can be refitted
+    together, each against fixed neighbours."""
+    V = graph.count
+    prio = (np.arange(V, dtype=np.uint64) * np.uint64(2654435761)) % np.uint64(4294967291)
+    left = np.ones(V, bool)
+    out = []
+    owner = graph.src
+    while left.any():
+        p = np.where(left, prio.astype(np.float64), -1.0)
+        nb = np.full(V, -1.0)
+        if len(graph.nbr):
+            np.maximum.at(nb, owner, np.where(left[graph.nbr], p[graph.nbr], -1.0))
+        pick = left & (p > nb)
+        out.append(np.flatnonzero(pick))
+        left &= ~pick
+    return out
+
+
+def _corner_table(faces, V):
+    """Per vertex its incident triangles as (owner index, triangle) pairs in CSR form."""
+    f = np.asarray(faces, dtype=np.int64)
+    v = f.reshape(-1)
+    tri = np.repeat(np.arange(len(f)), 3)
+    o = np.argsort(v, kind="stable")
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(v, minlength=V))])
+    return indptr, tri[o]
+
+
+def _triangle_sq_error(s, G, faces, t, order, tris, who=None, s_who=None, G_who=None):
+    """Squared SH error (len(tris),) of the centroid interpolation of triangles ``tris``, with
+    corner ``who`` (node per triangle) replaced by lobes ``s_who, G_who`` if given."""
+    from . import ldprt
+
+    f = faces[tris]
+    sc = s[f]  # (T, 3, K, 3)
+    Gc = G[f]
+    if who is not None:
+        hit = f == who[:, None]
+        sc = np.where(hit[:, :, None, None], s_who[:, None], sc)
+        Gc = np.where(hit[:, :, None, None, None], G_who[:, None], Gc)
+    a = sc.mean(axis=1)
+    n = np.linalg.norm(a, axis=-1, keepdims=True)
+    a = a / np.where(n > 1e-12, n, 1.0)
+    g = Gc.mean(axis=1)  # (T, K, n, 3) of G = c_l z_l
+    Y = ldprt._basis(a, order)  # (T, K, n²)
+    bands = sh_band_of(order)
+    f_sh = np.einsum("tki,tkic->tic", Y, g[:, :, bands, :])
+    d = f_sh - t[f].mean(axis=1)
+    return np.einsum("tic,tic->t", d, d)
+
+
+def sh_band_of(order):
+    from . import sh
+
+    return sh.band_of(order)
+
+
+def smooth(graph, faces, t, s, G, err2, order, sweeps=SWEEPS, iterations=SWEEP_ITERATIONS, stop=None):
+    """Steps 2–3: per colour class, candidates from the neighbours (their mean axes, refined by
+    LM with the smoothness term; and the same axes with least-squares coefficients) replace a
+    node's lobes where they lower the squared centroid error of its triangles and keep its fit
+    error within ``TOLERANCE`` of the independent optimum (in place)."""
+    from . import ldprt
+
+    V, K, _ = s.shape
+    faces = np.asarray(faces, dtype=np.int64)
+    norm2 = np.einsum("vij,vij->v", t, t)
+    band_norm2 = np.einsum("vij,vij->v", t[:, 1:], t[:, 1:])
+    err_ind = np.sqrt(np.divide(err2, norm2, out=np.zeros(V), where=norm2 > 0))
+    cptr, ctri = _corner_table(faces, V)
+    classes = colour_classes(graph)
+    for _ in range(sweeps):
+        for rows in classes:
+            if stop is not None and stop():
+                raise ldprt.Stopped()
+            cnt = cptr[rows + 1] - cptr[rows]
+            rows = rows[cnt > 0]
+            if len(rows) == 0:
+                continue
+            cnt = cptr[rows + 1] - cptr[rows]
+            owner = np.repeat(np.arange(len(rows)), cnt)
+            idx = np.repeat(cptr[rows] - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt) + np.arange(int(cnt.sum()))
+            tris = ctri[idx]
+            who = rows[owner]
+            cur = np.bincount(owner, _triangle_sq_error(s, G, faces, t, order, tris), minlength=len(rows))
+            E = _energy(G, order)
+            R = _neighbour_axes(graph, s, E, rows)
+            Rn = np.linalg.norm(R, axis=2)
+            own = s[rows]
+            target = np.where((Rn > 0)[..., None], R / np.where(Rn > 0, Rn, 1.0)[..., None], own)
+            Er = E[rows]
+            share = Er / np.maximum(Er.sum(axis=1, keepdims=True), 1e-300)
+            tt = t[rows]
+            mu = SMOOTHNESS * norm2[rows][:, None] * share
+            limit = np.maximum(Er.sum(axis=1), ENERGY_LIMIT * band_norm2[rows])
+            best_s, best_G, best_e, best = own, G[rows], err2[rows], cur
+            cands = []
+            Y = ldprt._basis(target, order)
+            G_t, r_t, _ = ldprt._solve(Y, tt, order, target)
+            cands.append((target, G_t, ldprt._sq_error(r_t)))
+            cands.append(ldprt._refine(target.copy(), tt, order, iterations, target, mu, stop))
+            for s_c, G_c, e_c in cands:
+                s_c, G_c = _flip(s_c, G_c, np.einsum("nki,nki->nk", s_c, own) < 0)
+                rel = np.sqrt(np.divide(e_c, norm2[rows], out=np.zeros(len(rows)), where=norm2[rows] > 0))
+                tri_e = np.bincount(owner, _triangle_sq_error(s, G, faces, t, order, tris, who,
+                                                                s_c[owner], G_c[owner]), minlength=len(rows))
+                ok = (tri_e < best) & (rel <= err_ind[rows] + TOLERANCE) & (_energy(G_c, order).sum(axis=1) <= limit)
+                best_s = np.where(ok[:, None, None], s_c, best_s)
+                best_G = np.where(ok[:, None, None, None], G_c, best_G)
+                best_e = np.where(ok, e_c, best_e)
+                best = np.where(ok, tri_e, best)
+            s[rows], G[rows], err2[rows] = best_s, best_G, best_e
+    return s, G, err2
+
+
+def cohere(graph, t, s, G, err2, order, faces=None, stop=None):
+    """All three steps on a whole mesh; ``s, G, err2`` as from the independent fit (float64,
+    changed in place and returned). Without ``faces`` (texels: a grid graph) the triangles of
+    the smoothing step are the grid's (each 2×2 block split in two)."""
+    global REFIT
+    REFIT = False
+    propagate(graph, t, s, G, err2, order, stop=stop)
+    if faces is not None and s.shape[1] >= 1:
+        smooth(graph, faces, t, s, G, err2, order, stop=stop)
+    return s, G, err2
+
+
+# ---------------------------------------------------------------- the figure of merit
+def triangle_coherence(axes, zh, transfer, faces, light=None) -> np.ndarray:
+    """Per triangle (F,) the relative L2 error of the lobes interpolated to the centroid
+    (axes averaged then normalised, coefficients averaged) against the interpolated transfer.
+    With ``light`` (n², 3): instead |radiance error| / |radiance| of the centroid (RGB norms)."""
+    from . import ldprt, relight
+
+    f = np.asarray(faces, dtype=np.int64)
+    a = np.asarray(axes, dtype=np.float64)[f].mean(axis=1)
+    n = np.linalg.norm(a, axis=-1, keepdims=True)
+    a = np.where(n > 1e-12, a / np.where(n > 1e-12, n, 1.0), [0.0, 0.0, 1.0])
+    z = np.asarray(zh, dtype=np.float64)[f].mean(axis=1)
+    tc = np.asarray(transfer, dtype=np.float64)[f].mean(axis=1)
+    got = ldprt.to_sh(a, z).astype(np.float64)
+    if light is not None:
+        x, y = relight.exit_radiance(got, light), relight.exit_radiance(tc, light)
+        num, den = np.linalg.norm(x - y, axis=1), np.linalg.norm(y, axis=1)
+    else:
+        num, den = np.linalg.norm((got - tc).reshape(len(f), -1), axis=1), np.linalg.norm(tc.reshape(len(f), -1), axis=1)
+    return np.divide(num, den, out=np.zeros(len(f)), where=den > 0)
+
+
+def coherence_summary(per_triangle) -> dict:
+    e = np.asarray(per_triangle, dtype=np.float64)
+    if e.size == 0:
+        return {"mean": 0.0, "p95": 0.0, "p99": 0.0, "max": 0.0}
+    return {"mean": float(e.mean()), "p95": float(np.percentile(e, 95)), "p99": float(np.percentile(e, 99)),
+            "max": float(e.max())}
