@@ -284,8 +284,11 @@ class FitJobs:
         by_order: dict = {}
         for f in fits:
             by_order.setdefault(int(np.asarray(f.transfer).shape[1]), []).append(f)
+        # faces: the fit makes the lobes coherent over each mesh (core.ldprt_coherent)
         self.jobs = [core_ldprt.FitJob({f.name: f.transfer for f in group}, settings,
-                                       source={"kind": "sh_transfer"}) for _n2, group in sorted(by_order.items())]
+                                       source={"kind": "sh_transfer"},
+                                       faces={f.name: getattr(f.inp, "faces", None) for f in group})
+                     for _n2, group in sorted(by_order.items())]
         self.costs = [job.total_cost() for job in self.jobs]
         self.result = None
         self._cancelled = False

@@ -218,9 +218,10 @@ def cmd_ldprt(args) -> int:
     names = [str(n) for n in data["meshes"]]
     transfers = {n: data[f"{n}/transfer"] for n in names}
     normals = {n: data[f"{n}/normals"] for n in names if f"{n}/normals" in data}
+    faces = {n: data[f"{n}/faces"] for n in names if f"{n}/faces" in data}  # coherent lobes over each mesh
     job = ldprt.FitJob(transfers, ldprt.Settings(**settings_mod.from_namespace(args, ldprt.FIELDS),
                                                  workers=args.workers),
-                       normals=normals, source=meta)
+                       normals=normals, source=meta, faces=faces)
     res = jobs.run(job, _ProgressPrinter())
     out = {"meshes": data["meshes"], "metadata": np.array(json.dumps(res.metadata))}
     for n in names:

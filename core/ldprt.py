@@ -16,16 +16,24 @@ band-1 part (below ``SIGN_BAND1`` of its coefficient norm) faces the vertex norm
 
 Fit (:func:`fit`), vectorised over all vertices at once:
 
-1. lobe 1 starts at the optimal linear direction: the top eigenvector of Σ_c d_c d_cᵀ with
-   ``d_c = (−t_11, −t_1−1, t_10)`` the band-1 vector (Condon–Shortley sign), which maximises
-   the band-1 part of the objective for axes shared by the channels;
-2. lobe k+1 starts greedily the same way on the residual of the k-lobe fit;
-3. after each added lobe, all axes are refined **jointly** by Levenberg–Marquardt on the
-   variable-projection problem: the coefficients are the exact least-squares solution for the
-   current axes (per band a K×K solve; Gram ``Y_l(s_j)·Y_l(s_k) = (2l+1)/4π P_l(s_j·s_k)``),
-   the axes move in their tangent planes with Kaufman's Jacobian ``−P⊥ (∂B/∂θ) z``;
+1. every lobe, the first included, starts from a **global search**: the matching-pursuit score
+   of ``SEARCH_DIRS`` hemisphere directions on the current residual (one matrix product,
+   :func:`_search_axes`); the ``SEARCH_TOP`` best of them and the residual's optimal linear
+   (band-1 eigenvector, shared by the channels) and band-2 axes are compared by their exact
+   joint least-squares error with the lobes already placed, and the best one is kept;
+2. after each added lobe, all axes are refined **jointly** by Levenberg–Marquardt on the
+   variable-projection problem: the coefficients are the exact (ridge-regularised, below)
+   least-squares solution for the current axes (per band a K×K solve; Gram
+   ``Y_l(s_j)·Y_l(s_k) = (2l+1)/4π P_l(s_j·s_k)``), the axes move in their tangent planes with
+   Kaufman's Jacobian ``−P⊥ (∂B/∂θ) z``;
+3. with several lobes the coefficients minimise ``‖t − t̂‖² + ENERGY_PENALTY Σ_k ‖lobe k‖²``:
+   it rules out nearly parallel lobes with large opposite coefficients, which fit a little
+   better at a vertex but interpolate across a triangle to garbage;
 4. the error never increases with K: a vertex where the K-lobe fit is worse than the
-   (K−1)-lobe one keeps the latter plus a zero lobe.
+   (K−1)-lobe one keeps the latter plus a zero lobe;
+5. with the mesh's faces (or a texel grid's edges), :mod:`core.ldprt_coherent` makes the lobes
+   spatially coherent: order and sign by a traversal, refits warm-started from the neighbours
+   where a triangle's interpolation is off, each vertex within a tolerance of its optimum.
 
 Error: per-vertex relative L2 over the sphere ``‖t − t̂‖ / ‖t‖`` (SH are orthonormal, so this
 is the coefficient norm over all bands and channels); 0 for zero transfer.
@@ -37,7 +45,9 @@ Product contract (registry kind ``ldprt``, domain ``vertex``; see :mod:`core.pro
     axis R s); the ZH coefficients do not change.
     Metadata keys: ``ldprt`` (the formulas above, in words), ``order``, ``lobes``,
     ``iterations``, ``sign_rule``, ``error_summary`` (mean / median / p95 / max of the error),
-    ``source`` (the transfer bake's metadata), ``timings``.
+    ``source`` (the transfer bake's metadata), ``timings``, ``coherence`` (only for a fit
+    with faces: the figure's definition, the tolerance, per target the per-triangle figure's
+    mean / p95 / p99 / max before and after the coherence pass).
 """
 from __future__ import annotations
 
@@ -59,14 +69,17 @@ ARRAYS = {
     "zh": ("(V, K, n, 3)", "float32", "ZH coefficient z_l per lobe, band, channel"),
     "error": ("(V,)", "float32", "relative L2 fit error over the sphere"),
 }
-METADATA_KEYS = ("ldprt", "order", "lobes", "iterations", "sign_rule", "error_summary", "source", "timings")
+METADATA_KEYS = ("ldprt", "order", "lobes", "iterations", "sign_rule", "error_summary", "source", "timings",
+                 "coherence")
 FIELDS = (
     Field("lobes", int, 1, "LDPRT lobes", "zonal-harmonic lobes per vertex", minimum=1, maximum=MAX_LOBES),
-    Field("iterations", int, 6, "Fit iterations", "Levenberg-Marquardt iterations of the joint refinement after each added lobe",
+    Field("iterations", int, 10, "Fit iterations", "Levenberg-Marquardt iterations of the joint refinement after each added lobe",
           minimum=0, maximum=200, ui=False),
 )
 SIGN_RULE = ("axis chosen so that the lobe's band-1 coefficient summed over channels is >= 0; a lobe whose "
-             "band-1 part is below 1e-3 of its coefficient norm faces the vertex normal instead")
+             "band-1 part is below 1e-3 of its coefficient norm faces the vertex normal instead; in a fit with "
+             "faces this holds at one seed vertex per connected part, every other vertex orders and signs its "
+             "lobes to agree with its already-fitted neighbours (s . s_neighbour >= 0)")
 SIGN_BAND1 = 1e-3
 FORMULA = ("lobe SH f_lm = c_l z_l Y_lm(s), c_l = sqrt(4 pi/(2l+1)); exit radiance = "
            "sum_k sum_l z_klc T_lc(s_k), T_lc(s) = c_l sum_m L_lmc Y_lm(s)")
@@ -78,6 +91,12 @@ FORMULA = ("lobe SH f_lm = c_l z_l Y_lm(s), c_l = sqrt(4 pi/(2l+1)); exit radian
 # evaluated exactly), and the relative error decrease below which a vertex has converged.
 _LM_START, _LM_UP, _LM_DOWN = 1e-3, 10.0, 0.3
 _RIDGE = 1e-7
+# Several lobes: the coefficients minimise ‖t − t̂‖² + ENERGY_PENALTY Σ_k ‖lobe k‖² (a ridge on
+# the Gram matrices, which are the lobes' energies). Without it, nearly parallel lobes with
+# large opposite coefficients (measured on the cow at order 6: lobe energies up to 5000× the
+# transfer's) win a little fit error and interpolate across a triangle to garbage. Costs a
+# lobe set without cancellation ~ENERGY_PENALTY of its relative error.
+ENERGY_PENALTY = 3e-4
 _FD_STEP = 1e-6
 _CONVERGED = 1e-6
 _CHUNK = 16384
@@ -86,6 +105,16 @@ SINGLE_LOBE_ITERATIONS = 3
 # measured on the bunny at order 4, K = 3: 2 steps give the full-refinement error within 3 %
 # at half the time.
 INTERMEDIATE_ITERATIONS = 2  # vertices per vectorised block (bounds the Jacobian's memory)
+
+
+COHERENCE_FIGURE = ("per triangle: relative L2 error over the sphere of the lobes interpolated to the centroid "
+                    "(axes averaged and normalised, coefficients averaged) against the interpolated transfer")
+
+
+def _coherent_tolerance() -> float:
+    from . import ldprt_coherent
+
+    return ldprt_coherent.TOLERANCE
 
 
 def zh_scales(order: int) -> np.ndarray:
@@ -145,7 +174,7 @@ def _grams(s, order):
     ``Y_l(s_i)·Y_l(s_j) = (2l+1)/4π P_l(s_i·s_j)`` (one dot-product matrix for all bands)."""
     x = np.clip(s @ s.transpose(0, 2, 1), -1.0, 1.0)
     K = s.shape[1]
-    ridge = _RIDGE * np.eye(K)  # relative to the diagonal (2l+1)/4π
+    ridge = (_RIDGE if K == 1 else ENERGY_PENALTY) * np.eye(K)  # relative to the diagonal (2l+1)/4π
     out = []
     p_prev, p = np.ones_like(x), x
     for l in range(order):
@@ -496,6 +525,27 @@ def fit(transfer, lobes: int = 1, iterations: int = FIELDS[1].default, normals=N
     return _finish(s, G, err2, t, order)
 
 
+def cohere_fitted(transfer, axes, zh, error, faces, stop=None):
+    """Make an existing fit (``axes, zh, error`` as :func:`fit` returns them, e.g. fitted
+    in chunks) spatially coherent over triangles ``faces`` (F, 3) (texels:
+    :func:`core.ldprt_coherent.grid_faces`). Returns ``axes, zh, error`` (float32) and the
+    coherence figure's summary ``{"before": ..., "after": ...}``."""
+    from . import ldprt_coherent
+
+    t = np.asarray(transfer, dtype=np.float64)
+    order = zh.shape[2]
+    s = np.asarray(axes, dtype=np.float64).copy()
+    G = np.asarray(zh, dtype=np.float64) * zh_scales(order)[None, None, :, None]
+    err2 = (np.asarray(error, dtype=np.float64) ** 2) * np.einsum("vij,vij->v", t, t)
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    before = ldprt_coherent.coherence_summary(ldprt_coherent.triangle_coherence(axes, zh, t, f))
+    graph = ldprt_coherent.Graph(ldprt_coherent.edges_from_faces(f, len(t)), len(t))
+    ldprt_coherent.cohere(graph, t, s, G, err2, order, faces=f, stop=stop)
+    out = _finish(s, G, err2, t, order)
+    after = ldprt_coherent.coherence_summary(ldprt_coherent.triangle_coherence(out[0], out[1], t, f))
+    return out[0], out[1], out[2], {"before": before, "after": after}
+
+
 def _graph(faces, edges, V):
     from . import ldprt_coherent
 
@@ -573,21 +623,33 @@ class Settings:
         return self
 
 
-# Vertices per job chunk: small enough that two workers share the work evenly, large enough
-# that the per-chunk numpy overhead stays below a few percent.
+# Vertices per job chunk: small enough that two workers share the work evenly and that a
+# cancel is seen soon (the fit also polls it once per iteration), large enough that the
+# per-chunk numpy overhead stays below a few percent. Scaled down for costly fits (order 8
+# with 4 lobes costs ~10x order 4 with 3 per vertex).
 JOB_CHUNK = 4096
+# Work units per vertex of the coherence pass, relative to the fit's 1 (for the progress bar).
+COHERE_COST = 0.4
+
+
+def job_chunk(order: int, lobes: int) -> int:
+    return max(256, int(JOB_CHUNK * min(1.0, (3 * 16) / float(lobes * order * order))))
 
 
 class FitJob(jobs.ChunkedJob):
     """Fit lobes to every target of a transfer result on the shared job loop.
 
     transfers : {name: (V, n², 3)} (e.g. ``BakeResult.transfers``, or a bake file's arrays);
-    normals : {name: (V, 3)} fallback axes (optional). The result is a
-    :class:`core.result.ProductResult` of kind ``ldprt`` with ``axes``, ``zh``, ``error`` per
-    target (module docstring), in the frame of the input transfer.
+    normals : {name: (V, 3)} fallback axes (optional); faces : {name: (F, 3)} triangles
+    (optional): targets with faces get spatially coherent lobes (:mod:`core.ldprt_coherent`,
+    a second pass over whole meshes). The result is a :class:`core.result.ProductResult` of
+    kind ``ldprt`` with ``axes``, ``zh``, ``error`` per target (module docstring), in the frame
+    of the input transfer; metadata ``coherence`` (per target with faces: the per-triangle
+    coherence figure before and after the pass).
     """
 
-    def __init__(self, transfers: dict, settings: Settings, normals: dict | None = None, source: dict | None = None):
+    def __init__(self, transfers: dict, settings: Settings, normals: dict | None = None, source: dict | None = None,
+                 faces: dict | None = None):
         super().__init__()
         self.settings = settings.validate()
         self.workers = self.settings.workers
@@ -604,34 +666,82 @@ class FitJob(jobs.ChunkedJob):
             raise ValueError(f"all transfers of one fit must have the same order, got {sorted(orders)}")
         self.order = orders.pop()
         self.source = source or {}
+        self.faces = {}
+        for name, f in (faces or {}).items():
+            if name in self.inputs and f is not None and len(f):
+                from . import ldprt_coherent
+
+                f = np.asarray(f, dtype=np.int64)
+                ldprt_coherent.edges_from_faces(f, len(self.inputs[name][0]))  # refuse bad indices up front
+                self.faces[name] = f
         K = self.settings.lobes
-        self.out = {name: {"axes": np.zeros((len(t), K, 3), np.float32),
-                           "zh": np.zeros((len(t), K, self.order, 3), np.float32),
-                           "error": np.zeros(len(t), np.float32)} for name, (t, _) in self.inputs.items()}
+        self.raw = {name: [np.zeros((len(t), K, 3)), np.zeros((len(t), K, self.order, 3)), np.zeros(len(t))]
+                    for name, (t, _) in self.inputs.items()}
+        self.out = {}
+        self.coherence = {}
 
     def total_cost(self) -> float:
-        return float(sum(len(t) for t, _ in self.inputs.values()))
+        return float(sum(len(t) for t, _ in self.inputs.values())
+                     + COHERE_COST * sum(len(self.inputs[n][0]) for n in self.faces))
+
+    def _stop(self):
+        return self.cancelled
 
     def passes(self):
-        items = [(name, a, min(len(t), a + JOB_CHUNK)) for name, (t, _) in self.inputs.items()
-                 for a in range(0, len(t), JOB_CHUNK)]
+        chunk = job_chunk(self.order, self.settings.lobes)
+        items = [(name, a, min(len(t), a + chunk)) for name, (t, _) in self.inputs.items()
+                 for a in range(0, len(t), chunk)]
 
         def work(item):
             name, a, b = item
             t, n = self.inputs[name]
-            return fit(t[a:b], self.settings.lobes, self.settings.iterations, None if n is None else n[a:b])
+            try:
+                return _fit_block(t[a:b], self.order, self.settings.lobes, int(self.settings.iterations),
+                                  _fallback_axes(None if n is None else n[a:b], b - a), self._stop, raw=True)
+            except Stopped:
+                return None
 
         def reduce(item, res):
             name, a, b = item
-            o = self.out[name]
-            o["axes"][a:b], o["zh"][a:b], o["error"][a:b] = res
+            for arr, part in zip(self.raw[name], res):
+                arr[a:b] = part
 
         yield jobs.Pass("fit", items, work, reduce, cost=lambda it: it[2] - it[1])
+        if not self.faces:
+            return
+        from . import ldprt_coherent
+
+        def cohere(name):
+            t, _ = self.inputs[name]
+            s, G, err2 = (x.copy() for x in self.raw[name])
+            f = self.faces[name]
+            before = ldprt_coherent.coherence_summary(ldprt_coherent.triangle_coherence(
+                *_finish(s, G, err2, t, self.order)[:2], t, f))
+            try:
+                ldprt_coherent.cohere(ldprt_coherent.Graph(ldprt_coherent.edges_from_faces(f, len(t)), len(t)),
+                                      t, s, G, err2, self.order, faces=f, stop=self._stop)
+            except Stopped:
+                return None
+            after = ldprt_coherent.coherence_summary(ldprt_coherent.triangle_coherence(
+                *_finish(s, G, err2, t, self.order)[:2], t, f))
+            return s, G, err2, {"before": before, "after": after}
+
+        def keep(name, res):
+            self.raw[name][:] = res[:3]
+            self.coherence[name] = res[3]
+
+        yield jobs.Pass("cohere", sorted(self.faces), cohere, keep,
+                        cost=lambda name: COHERE_COST * len(self.inputs[name][0]))
 
     def finish(self, rays: int) -> ProductResult:
+        for name, (t, _) in self.inputs.items():
+            axes, zh, err = _finish(*self.raw[name], t, self.order)
+            self.out[name] = {"axes": axes, "zh": zh, "error": err}
         err = np.concatenate([o["error"] for o in self.out.values()]) if self.out else np.zeros(0)
         meta = metadata(self.order, self.settings.lobes, self.settings.iterations, err, self.source)
         meta["prt_baker_version"] = VERSION
         meta["convention"] = sh.convention()
         meta["timings"] = {k: round(v, 4) for k, v in self.timings.items()}
+        if self.coherence:
+            meta["coherence"] = {"figure": COHERENCE_FIGURE, "tolerance": _coherent_tolerance(), "targets": self.coherence}
         return ProductResult(KIND, DOMAIN, self.out, meta)

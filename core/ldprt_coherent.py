@@ -46,7 +46,7 @@ TOLERANCE = 0.003
 SMOOTHNESS = 0.05
 SWEEPS = 2
 SWEEP_ITERATIONS = 4
-REFIT = True
+TRIGGER = 0.01  # a triangle whose centroid error exceeds its corners' fit error by this much gets its corners refitted
 ENERGY_LIMIT = 1.25  # lobe energies (bands >= 1) summed, relative to the transfer's: a refit may not exceed it
 MISALIGNED = 1.0 - math.cos(math.radians(1.0))  # energy-weighted mean (1 − |s·r|) above which a vertex is refitted
 
@@ -83,6 +83,31 @@ def grid_edges(rows, width: int, height: int) -> np.ndarray:
         keep = j >= 0
         out.append(np.stack([np.arange(len(rows))[keep], j[keep]], 1))
     return np.concatenate(out) if out else np.zeros((0, 2), np.int64)
+
+
+def grid_faces(rows, width: int, height: int) -> np.ndarray:
+    """Triangles (F, 3) over the fitted texels ``rows`` (flat indices y · width + x; the
+    triangles index into ``rows``): each 2×2 block of fitted texels gives two, a block with
+    three fitted texels one — what the coherence pass checks a bilinear lookup against."""
+    rows = np.asarray(rows, dtype=np.int64)
+    where = np.full(width * height + 1, -1, np.int64)
+    where[rows] = np.arange(len(rows))
+    x, y = rows % width, rows // width
+    ok = (x + 1 < width) & (y + 1 < height)
+    r = rows[ok]
+    a, b, c, d = where[r], where[r + 1], where[r + width], where[r + width + 1]  # (x,y) (x+1,y) (x,y+1) (x+1,y+1)
+    out = []
+    for tri in ((a, b, d), (a, d, c), (a, b, c), (b, d, c)):
+        out.append(np.stack(tri, 1))
+    full = (a >= 0) & (b >= 0) & (c >= 0) & (d >= 0)
+    t1, t2, t3, t4 = out
+    pick = [t1[full], t2[full]]
+    # three of four: the one triangle they span
+    three = ~full & ((a >= 0).astype(int) + (b >= 0) + (c >= 0) + (d >= 0) == 3)
+    for tri in (t1, t2, t3, t4):
+        pick.append(tri[three & (tri >= 0).all(axis=1)])
+    f = np.concatenate(pick) if pick else np.zeros((0, 3), np.int64)
+    return f
 
 
 class Graph:
@@ -181,20 +206,6 @@ def _neighbour_axes(graph, s, E, rows):
     return R
 
 
-def _lobe_distance(s1, G1, s2, G2, order):
-    """Per pair and lobe the squared SH distance between lobes (s1_k, G1_k) and (s2_k, G2_k),
-    bands ≥ 1: Σ_l (2l+1)/4π (|G1_l|² + |G2_l|² − 2 G1_l·G2_l P_l(s1·s2)) (addition theorem)."""
-    x = np.clip(np.einsum("...ki,...ki->...k", s1, s2), -1.0, 1.0)
-    out = np.zeros(x.shape)
-    p_prev, p = np.ones_like(x), x
-    for l in range(1, order):
-        if l >= 2:
-            p_prev, p = p, ((2 * l - 1) * x * p - (l - 1) * p_prev) / l
-        g1, g2 = G1[..., l, :], G2[..., l, :]
-        out += (2 * l + 1) / (4.0 * math.pi) * ((g1 * g1).sum(-1) + (g2 * g2).sum(-1) - 2.0 * (g1 * g2).sum(-1) * p)
-    return np.maximum(out, 0.0)
-
-
 def _match(own_s, own_G, own_E, R, perms):
     """Lobe permutation and sign of each node's lobes (n, K, ...) that best matches the
     reference axes R (n, K, 3) (energy-weighted neighbour sums)."""
@@ -226,21 +237,12 @@ def _pairs(graph, rows, mask=None):
     return owner, w
 
 
-def _mismatch(s_r, G_r, owner, w, s, G, order, n):
-    """Per node Σ over its (given) neighbours and lobes of the lobe distance."""
-    d = _lobe_distance(s_r[owner], G_r[owner], s[w], G[w], order).sum(axis=1)
-    return np.bincount(owner, weights=d, minlength=n)
-
-
-def propagate(graph, t, s, G, err2, order, iterations=SWEEP_ITERATIONS, stop=None):
-    """Steps 1–3 in one breadth-first traversal, in place (module docstring)."""
+def align(graph, s, G, order, stop=None):
+    """Step 1: lobe order and sign by one breadth-first traversal, in place (module docstring)."""
     from . import ldprt
 
     V, K, _ = s.shape
     E = _energy(G, order)
-    norm2 = np.einsum("vij,vij->v", t, t)
-    band_norm2 = np.einsum("vij,vij->v", t[:, 1:], t[:, 1:])
-    err_ind = np.sqrt(np.divide(err2, norm2, out=np.zeros(V), where=norm2 > 0))
     perms = np.array(list(itertools.permutations(range(K))))  # (P, K)
     done = np.zeros(V, bool)
     for layer in graph.layers():
@@ -259,90 +261,9 @@ def propagate(graph, t, s, G, err2, order, iterations=SWEEP_ITERATIONS, stop=Non
             R = np.zeros((len(rest), K, 3))
             np.add.at(R, owner, s[w] * np.sqrt(E[w])[..., None])
             s_o, G_o, E_o = _match(s[rest], G[rest], E[rest], R, perms)
-            if K > 1 and REFIT:
-                Rn = np.linalg.norm(R, axis=2)
-                target = np.where((Rn > 0)[..., None], R / np.where(Rn > 0, Rn, 1.0)[..., None], s_o)
-                tt = t[rest]
-                s_c, G_c, e_c = ldprt._refine(target.copy(), tt, order, iterations, stop=stop)
-                E_c = _energy(G_c, order)
-                s_c, G_c, E_c = _match(s_c, G_c, E_c, R, perms)
-                rel_c = np.sqrt(np.divide(e_c, norm2[rest], out=np.zeros(len(rest)), where=norm2[rest] > 0))
-                m_o = _mismatch(s_o, G_o, owner, w, s, G, order, len(rest))
-                m_c = _mismatch(s_c, G_c, owner, w, s, G, order, len(rest))
-                limit = np.maximum(E_o.sum(axis=1), ENERGY_LIMIT * band_norm2[rest])
-                take = (m_c < m_o) & (rel_c <= err_ind[rest] + TOLERANCE) & (E_c.sum(axis=1) <= limit)
-                s_o = np.where(take[:, None, None], s_c, s_o)
-                G_o = np.where(take[:, None, None, None], G_c, G_o)
-                E_o = np.where(take[:, None], E_c, E_o)
-                err2[rest] = np.where(take, e_c, err2[rest])
             s[rest], G[rest], E[rest] = s_o, G_o, E_o
         done[layer] = True
-    return s, G, err2
-
-
-def _has_done_neighbour(graph, rows, done):
-    a, b = graph.indptr[rows], graph.indptr[rows + 1]
-    cnt = b - a
-    if cnt.sum() == 0:
-        return np.zeros(len(rows), bool)
-    owner = np.repeat(np.arange(len(rows)), cnt)
-    idx = np.repeat(a - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt) + np.arange(cnt.sum())
-    return np.bincount(owner, weights=done[graph.nbr[idx]].astype(float), minlength=len(rows)) > 0
-
-
-def _visited_axes(graph, s, E, rows, done):
-    """Energy-weighted sum of the already-visited neighbours' (consistent) axes per lobe."""
-    a, b = graph.indptr[rows], graph.indptr[rows + 1]
-    cnt = b - a
-    owner = np.repeat(np.arange(len(rows)), cnt)
-    idx = np.repeat(a - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt) + np.arange(cnt.sum())
-    w = graph.nbr[idx]
-    keep = done[w]
-    owner, w = owner[keep], w[keep]
-    R = np.zeros((len(rows), s.shape[1], 3))
-    np.add.at(R, owner, s[w] * np.sqrt(E[w])[..., None])
-    return R
-
-
-def sweep(graph, t, s, G, err2, err_ind, order, rows, iterations=SWEEP_ITERATIONS, stop=None):
-    """Step 2 and 3 for nodes ``rows`` against the current state ``s, G, err2`` (not changed).
-
-    t : (V, n², 3) transfer; err2 : (V,) squared data error of the current lobes; err_ind : (V,)
-    relative error of the independent optimum. Returns ``(rows, s, G, err2)`` for the rows that
-    changed.
-    """
-    from . import ldprt
-
-    K = s.shape[1]
-    E = _energy(G, order)
-    R = _neighbour_axes(graph, s, E, rows)
-    Rn = np.linalg.norm(R, axis=2)
-    own = s[rows]
-    target = np.where((Rn > 0)[..., None], R / np.where(Rn > 0, Rn, 1.0)[..., None], own)
-    Er = E[rows]
-    share = Er / np.maximum(Er.sum(axis=1, keepdims=True), 1e-300)
-    mis = (share * (1.0 - np.abs(np.einsum("nki,nki->nk", own, target)))).sum(axis=1)
-    pick = np.flatnonzero(mis > MISALIGNED)
-    empty = np.zeros((0,), np.int64)
-    if len(pick) == 0:
-        return empty, s[empty], G[empty], err2[empty]
-    r = rows[pick]
-    tt = t[r]
-    norm2 = np.einsum("vij,vij->v", tt, tt)
-    mu = SMOOTHNESS * norm2[:, None] * share[pick]
-    tg = target[pick]
-    s_new, G_new, e_new = ldprt._refine(tg.copy(), tt, order, iterations, tg, mu, stop)
-    d_new, d_cur = s_new - tg, own[pick] - tg
-    obj_new = e_new + (mu * np.einsum("nki,nki->nk", d_new, d_new)).sum(axis=1)
-    obj_cur = err2[r] + (mu * np.einsum("nki,nki->nk", d_cur, d_cur)).sum(axis=1)
-    rel_new = np.sqrt(np.divide(e_new, norm2, out=np.zeros(len(r)), where=norm2 > 0))
-    # no cancelling lobes: nearly parallel axes with large opposite coefficients fit as well,
-    # but interpolate badly (a small axis change leaves a large difference uncancelled)
-    band_norm2 = np.einsum("vij,vij->v", tt[:, 1:], tt[:, 1:])
-    limit = np.maximum(Er[pick].sum(axis=1), ENERGY_LIMIT * band_norm2)
-    ok = (obj_new < obj_cur) & (rel_new <= err_ind[r] + TOLERANCE) & (_energy(G_new, order).sum(axis=1) <= limit)
-    s_new, G_new = _flip(s_new, G_new, np.einsum("nki,nki->nk", s_new, tg) < 0)
-    return r[ok], s_new[ok], G_new[ok], e_new[ok]
+    return s, G
 
 
 def colour_classes(graph) -> list:
@@ -418,10 +339,20 @@ def smooth(graph, faces, t, s, G, err2, order, sweeps=SWEEPS, iterations=SWEEP_I
     err_ind = np.sqrt(np.divide(err2, norm2, out=np.zeros(V), where=norm2 > 0))
     cptr, ctri = _corner_table(faces, V)
     classes = colour_classes(graph)
+    tri_norm2 = np.einsum("tic,tic->t", *(2 * (t[faces].mean(axis=1),)))
     for _ in range(sweeps):
+        # only the corners of triangles whose centroid error is well above their corners' fit error
+        rel = np.sqrt(np.divide(_triangle_sq_error(s, G, faces, t, order, np.arange(len(faces))), tri_norm2,
+                                out=np.zeros(len(faces)), where=tri_norm2 > 0))
+        corner_err = np.sqrt(np.divide(err2, norm2, out=np.zeros(V), where=norm2 > 0))[faces].max(axis=1)
+        flagged = np.zeros(V, bool)
+        flagged[faces[rel > corner_err + TRIGGER].reshape(-1)] = True
+        if not flagged.any():
+            break
         for rows in classes:
             if stop is not None and stop():
                 raise ldprt.Stopped()
+            rows = rows[flagged[rows]]
             cnt = cptr[rows + 1] - cptr[rows]
             rows = rows[cnt > 0]
             if len(rows) == 0:
@@ -466,9 +397,7 @@ def cohere(graph, t, s, G, err2, order, faces=None, stop=None):
     """All three steps on a whole mesh; ``s, G, err2`` as from the independent fit (float64,
     changed in place and returned). Without ``faces`` (texels: a grid graph) the triangles of
     the smoothing step are the grid's (each 2×2 block split in two)."""
-    global REFIT
-    REFIT = False
-    propagate(graph, t, s, G, err2, order, stop=stop)
+    align(graph, s, G, order, stop=stop)
     if faces is not None and s.shape[1] >= 1:
         smooth(graph, faces, t, s, G, err2, order, stop=stop)
     return s, G, err2

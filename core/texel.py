@@ -120,6 +120,7 @@ TANGENT_SPACE = ("x along T, y along B = w * cross(N, T), z along N, where T is 
 # per lobe at order 3; the assembly (averaging, margins) at ~1.
 FIT_COST = 40.0
 ASSEMBLE_COST = 1.0
+COHERE_COST = 15.0  # the LDPRT coherence pass per texel and lobe, same units (measured ~1/3 of the fit)
 FIT_CHUNK = 4096
 
 
@@ -436,7 +437,7 @@ class TexelBake(jobs.ChunkedJob):
     # -- the job ---------------------------------------------------------------------------
     def total_cost(self) -> float:
         T = sum(len(p.raster.sampled) for p in self.prepared)
-        fit = FIT_COST * self.texel.ldprt * T
+        fit = (FIT_COST + COHERE_COST) * self.texel.ldprt * T
         return self.inner.total_cost() + fit + ASSEMBLE_COST * T
 
     def passes(self):
@@ -474,7 +475,11 @@ class TexelBake(jobs.ChunkedJob):
                 name, a, b = item
                 d = per[name]
                 rows = d["sampled"][a:b]
-                return ldprt.fit(d["transfer"][rows], K, self.texel.iterations, d["fallback"][rows])
+                try:
+                    return ldprt.fit(d["transfer"][rows], K, self.texel.iterations, d["fallback"][rows],
+                                     stop=lambda: self.cancelled)
+                except ldprt.Stopped:
+                    return None
 
             def reduce(item, r):
                 name, a, b = item
@@ -482,6 +487,26 @@ class TexelBake(jobs.ChunkedJob):
                 d["axes"][a:b], d["zh"][a:b], d["error"][a:b] = r
 
             yield Pass("fit", items, work, reduce, cost=lambda it: FIT_COST * K * (it[2] - it[1]))
+
+            # neighbouring texels carry the same lobes, so a bilinear lookup blends lobes that
+            # belong together (core.ldprt_coherent over the texel grid of each target)
+            from . import ldprt_coherent
+
+            def cohere(name):
+                d = per[name]
+                rows = d["sampled"]
+                try:
+                    return ldprt.cohere_fitted(d["transfer"][rows], d["axes"], d["zh"], d["error"],
+                                               ldprt_coherent.grid_faces(rows, W, H), stop=lambda: self.cancelled)
+                except ldprt.Stopped:
+                    return None
+
+            def keep(name, r):
+                d = per[name]
+                d["axes"], d["zh"], d["error"], self._coherence[name] = r
+
+            self._coherence = {}
+            yield Pass("cohere", list(per), cohere, keep, cost=lambda name: COHERE_COST * K * len(per[name]["sampled"]))
 
         def assemble(name):
             d = per[name]
@@ -535,6 +560,8 @@ class TexelBake(jobs.ChunkedJob):
                                    for p in self.prepared])
             ld = ldprt.metadata(s.order, tx.ldprt, tx.iterations, errs)
             ld.pop("source", None)
+            ld["coherence"] = {"figure": ldprt.COHERENCE_FIGURE + " (texel-grid triangles)",
+                               "targets": getattr(self, "_coherence", {})}
         meta = {
             "product": KIND, "domain": DOMAIN, "prt_baker_version": VERSION, "convention": sh.convention(),
             "transfer": "exit radiance = sum_i light[i,c] * transfer[row,col,i,c]; albedo/pi folded in; diffuse, "
