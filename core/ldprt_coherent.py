@@ -1,39 +1,42 @@
-"""Spatially coherent LDPRT lobes: neighbours carry the same lobes, so interpolation works.
+"""Spatially coherent LDPRT lobes: neighbours carry lobes that interpolate.
 
-A per-vertex (or per-texel) fit (:func:`core.ldprt.fit` without a graph) picks, at each point
-independently, one of several near-equivalent lobe sets: another order of the lobes, the other
-sign convention ``(s, z_l) ~ (−s, (−1)^l z_l)``, or a different split of the same function into
-lobes (K lobes at order n are not unique where the fit is nearly exact). A triangle (or a
-bilinear texel lookup) then blends unrelated lobes — the interpolated axes and coefficients are
-not a lobe set of the interpolated transfer. Given the mesh graph, :func:`cohere` makes the lobes
-coherent in three steps:
+The preview interpolates each lobe's axis and coefficients across a triangle (or a bilinear
+texel lookup blends four texels); that interpolates the *function* only if the corners' lobes
+belong together. An independent per-vertex fit (:func:`core.ldprt.fit` without a graph) does
+not see its neighbours: the sign convention ``(s, z_l) ~ (−s, (−1)^l z_l)`` may differ between
+neighbours (their interpolated axis then passes near zero), the lobes may come in another
+order, or the function may be split differently. Given the mesh graph, :func:`cohere`:
 
-1. **Order and sign by traversal.** Breadth-first over the graph from one seed per connected
-   part (its lowest-index vertex, lobes sorted by energy, the per-vertex sign rule), each
-   vertex takes the permutation of its lobes that best matches its already-visited
-   neighbours' lobes (axes compared by ``|s·r|``, weighted by the lobes' energies
-   ``‖c_l z_l‖²`` over bands ≥ 1) and the sign whose axis agrees with theirs (``s·r ≥ 0``). A
-   lobe without energy (the zero lobe of a vertex that K−1 lobes already fit) takes the
-   neighbours' axis.
-2. **Warm start from the neighbours, with a smoothness term** (``SWEEPS`` Jacobi sweeps, all
-   vertices at once): each vertex whose axes differ from its neighbours' energy-weighted mean
-   axes ``r_k`` by more than ``MISALIGNED`` is refitted by the variable-projection
-   Levenberg–Marquardt of :mod:`core.ldprt`, started *at* ``r_k`` (the neighbours' split of
-   the function), minimising ``‖t − t̂‖² + SMOOTHNESS ‖t‖² Σ_k w_k ‖s_k − r_k‖²`` (``w_k``
-   the lobe's share of the energy).
-3. **Tolerance.** The refit replaces the vertex's lobes only if it lowers that objective and
-   its relative L2 fit error stays within ``TOLERANCE`` (absolute, on the relative error) of
-   the vertex's independent optimum: coherence never costs any vertex more than 0.3 % of its
-   transfer.
+1. **Sign (and order) by traversal** (:func:`align`). Breadth-first over the graph from one
+   seed per connected part (its lowest-index vertex, which keeps the per-vertex sign rule),
+   each vertex flips each lobe to the sign whose axis agrees with its already-visited
+   neighbours' energy-weighted axes (``s·r ≥ 0``); it takes another lobe order only where
+   that cuts the SH distance of corresponding lobes to those neighbours below ``REORDER``
+   of the fit's own (greedy, strongest-first) order — measured: reordering more freely makes
+   the triangles worse. A lobe without energy (the zero lobe of a vertex that K−1 lobes
+   already fit) takes the neighbours' axis.
+2. **Warm starts from the neighbours** (:func:`smooth`, ``SWEEPS`` sweeps). The corners of
+   triangles whose centroid error (below) exceeds their corners' fit error by ``TRIGGER``
+   are refitted, one independent set of the graph (:func:`colour_classes`) at a time, so each
+   vertex is judged against fixed neighbours. Candidates: the neighbours' energy-weighted
+   mean axes ``r_k`` with least-squares coefficients, and the variable-projection
+   Levenberg–Marquardt of :mod:`core.ldprt` started *at* ``r_k`` with the smoothness term
+   ``SMOOTHNESS ‖t‖² Σ_k w_k ‖s_k − r_k‖²`` (``w_k`` the lobe's share of the energy).
+3. **Acceptance and tolerance.** A candidate replaces the vertex's lobes only if it lowers
+   the sum over the vertex's triangles of their squared relative centroid error, raises
+   none of them above the current worst, keeps the lobes' energy below ``ENERGY_LIMIT`` × the
+   transfer's (no cancelling lobes), and keeps the vertex's relative L2 fit error within
+   ``TOLERANCE`` (absolute: 0.3 % of its transfer) of its independent optimum.
 
 Band 0 is the same for every axis, so how it is split between lobes does not matter: it
 interpolates exactly whatever the lobes do.
 
 The figure of merit, :func:`triangle_coherence`: per triangle, the relative L2 error (over the
-sphere) of the *interpolated lobes* at the centroid — axes averaged and normalised, coefficients
-averaged, as the preview's rasteriser and Normal Map node do — against the interpolated
-transfer. A coherent fit keeps it near the vertices' own fit error; incoherent lobes show up as
-triangles far above it.
+sphere) of the *interpolated lobes* at the centroid — axes averaged and normalised,
+coefficients averaged, as the preview's rasteriser and Normal Map node do — against the
+interpolated transfer (which is what the PRT preview shows). With ``light``, the same for the
+exit radiance. Texels: :func:`grid_edges` / :func:`grid_faces` make the graph and the
+triangles of a texel grid.
 """
 from __future__ import annotations
 
@@ -44,11 +47,11 @@ import numpy as np
 
 TOLERANCE = 0.003
 SMOOTHNESS = 0.05
-SWEEPS = 2
-SWEEP_ITERATIONS = 4
+SWEEPS = 1
+SWEEP_ITERATIONS = 3
+REORDER = 0.5  # a lobe permutation must cut the lobe distance to the neighbours below this fraction
 TRIGGER = 0.01  # a triangle whose centroid error exceeds its corners' fit error by this much gets its corners refitted
 ENERGY_LIMIT = 1.25  # lobe energies (bands >= 1) summed, relative to the transfer's: a refit may not exceed it
-MISALIGNED = 1.0 - math.cos(math.radians(1.0))  # energy-weighted mean (1 − |s·r|) above which a vertex is refitted
 
 
 # ---------------------------------------------------------------- graphs
@@ -206,13 +209,37 @@ def _neighbour_axes(graph, s, E, rows):
     return R
 
 
-def _match(own_s, own_G, own_E, R, perms):
-    """Lobe permutation and sign of each node's lobes (n, K, ...) that best matches the
-    reference axes R (n, K, 3) (energy-weighted neighbour sums)."""
-    K = own_s.shape[1]
-    D = np.abs(np.einsum("nia,nka->nik", own_s, R)) * np.sqrt(own_E)[:, :, None]  # own i vs ref k
-    score = D[:, perms, np.arange(K)].sum(axis=2)  # (n, P): Σ_k D[own perm[k], ref k]
-    p = perms[np.argmax(score, axis=1)]  # (n, K)
+def _lobe_distance(s1, G1, s2, G2, order):
+    """Squared SH distance (...,) between lobes (s1, G1) and (s2, G2) (bands ≥ 1; the same
+    for either sign convention of a lobe): Σ_l (2l+1)/4π (|G1_l|² + |G2_l|² − 2 G1_l·G2_l P_l(s1·s2))."""
+    x = np.clip(np.einsum("...i,...i->...", s1, s2), -1.0, 1.0)
+    out = np.zeros(x.shape)
+    p_prev, p = np.ones_like(x), x
+    for l in range(1, order):
+        if l >= 2:
+            p_prev, p = p, ((2 * l - 1) * x * p - (l - 1) * p_prev) / l
+        g1, g2 = G1[..., l, :], G2[..., l, :]
+        out += (2 * l + 1) / (4.0 * math.pi) * ((g1 * g1).sum(-1) + (g2 * g2).sum(-1) - 2.0 * (g1 * g2).sum(-1) * p)
+    return out
+
+
+def _match(own_s, own_G, own_E, R, perms, owner=None, nb_s=None, nb_G=None, order=None):
+    """Lobe permutation and sign of each node's lobes (n, K, ...) that best matches its
+    neighbours: the permutation minimising the summed SH distance of corresponding lobes to
+    the neighbours' (``owner`` index per neighbour pair, their lobes ``nb_s, nb_G``), the sign
+    agreeing with the energy-weighted neighbour axes ``R`` (n, K, 3)."""
+    n, K = own_s.shape[:2]
+    if K > 1:
+        cost = np.zeros((n, len(perms)))
+        for j, p in enumerate(perms):
+            d = _lobe_distance(own_s[owner][:, p], own_G[owner][:, p], nb_s, nb_G, order).sum(axis=1)
+            cost[:, j] = np.bincount(owner, d, minlength=n)
+        # another order only where it matches clearly better than the fit's own (greedy) order
+        best = np.argmin(cost, axis=1)
+        best = np.where(cost[np.arange(n), best] < REORDER * cost[:, 0], best, 0)
+        p = perms[best]
+    else:
+        p = np.zeros((n, 1), np.int64)
     s_r = np.take_along_axis(own_s, p[..., None], 1)
     G_r = np.take_along_axis(own_G, p[..., None, None], 1)
     E_r = np.take_along_axis(own_E, p, 1)
@@ -251,16 +278,12 @@ def align(graph, s, G, order, stop=None):
         owner, w = _pairs(graph, layer, done)
         has = np.bincount(owner, minlength=len(layer)) > 0
         seeds, rest = layer[~has], layer[has]
-        if len(seeds):  # lobes by energy, strongest first; sign: the per-vertex rule already applied
-            o = np.argsort(-E[seeds], axis=1, kind="stable")
-            s[seeds] = np.take_along_axis(s[seeds], o[..., None], 1)
-            G[seeds] = np.take_along_axis(G[seeds], o[..., None, None], 1)
-            E[seeds] = np.take_along_axis(E[seeds], o, 1)
+        # seeds keep the fit's order (greedy: the strongest single lobe first) and sign rule
         if len(rest):
             owner, w = _pairs(graph, rest, done)
             R = np.zeros((len(rest), K, 3))
             np.add.at(R, owner, s[w] * np.sqrt(E[w])[..., None])
-            s_o, G_o, E_o = _match(s[rest], G[rest], E[rest], R, perms)
+            s_o, G_o, E_o = _match(s[rest], G[rest], E[rest], R, perms, owner, s[w], G[w], order)
             s[rest], G[rest], E[rest] = s_o, G_o, E_o
         done[layer] = True
     return s, G
@@ -362,7 +385,15 @@ def smooth(graph, faces, t, s, G, err2, order, sweeps=SWEEPS, iterations=SWEEP_I
             idx = np.repeat(cptr[rows] - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt) + np.arange(int(cnt.sum()))
             tris = ctri[idx]
             who = rows[owner]
-            cur = np.bincount(owner, _triangle_sq_error(s, G, faces, t, order, tris), minlength=len(rows))
+            inv = 1.0 / np.maximum(tri_norm2[tris], 1e-300)  # relative: every triangle counts alike
+
+            def score(e2):  # per node: Σ and max over its triangles of the relative squared error
+                r2 = e2 * inv
+                mx = np.zeros(len(rows))
+                np.maximum.at(mx, owner, r2)
+                return np.bincount(owner, r2, minlength=len(rows)), mx
+
+            cur, cur_max = score(_triangle_sq_error(s, G, faces, t, order, tris))
             E = _energy(G, order)
             R = _neighbour_axes(graph, s, E, rows)
             Rn = np.linalg.norm(R, axis=2)
@@ -382,9 +413,9 @@ def smooth(graph, faces, t, s, G, err2, order, sweeps=SWEEPS, iterations=SWEEP_I
             for s_c, G_c, e_c in cands:
                 s_c, G_c = _flip(s_c, G_c, np.einsum("nki,nki->nk", s_c, own) < 0)
                 rel = np.sqrt(np.divide(e_c, norm2[rows], out=np.zeros(len(rows)), where=norm2[rows] > 0))
-                tri_e = np.bincount(owner, _triangle_sq_error(s, G, faces, t, order, tris, who,
-                                                                s_c[owner], G_c[owner]), minlength=len(rows))
-                ok = (tri_e < best) & (rel <= err_ind[rows] + TOLERANCE) & (_energy(G_c, order).sum(axis=1) <= limit)
+                tri_e, tri_max = score(_triangle_sq_error(s, G, faces, t, order, tris, who, s_c[owner], G_c[owner]))
+                ok = (tri_e < best) & (tri_max <= cur_max) & (rel <= err_ind[rows] + TOLERANCE) \
+                    & (_energy(G_c, order).sum(axis=1) <= limit)
                 best_s = np.where(ok[:, None, None], s_c, best_s)
                 best_G = np.where(ok[:, None, None, None], G_c, best_G)
                 best_e = np.where(ok, e_c, best_e)
@@ -407,7 +438,8 @@ def cohere(graph, t, s, G, err2, order, faces=None, stop=None):
 def triangle_coherence(axes, zh, transfer, faces, light=None) -> np.ndarray:
     """Per triangle (F,) the relative L2 error of the lobes interpolated to the centroid
     (axes averaged then normalised, coefficients averaged) against the interpolated transfer.
-    With ``light`` (n², 3): instead |radiance error| / |radiance| of the centroid (RGB norms)."""
+    With ``light`` (n², 3): instead the centroid's |radiance error| (RGB norm) relative to the
+    mean |radiance| over the triangles."""
     from . import ldprt, relight
 
     f = np.asarray(faces, dtype=np.int64)
@@ -419,7 +451,8 @@ def triangle_coherence(axes, zh, transfer, faces, light=None) -> np.ndarray:
     got = ldprt.to_sh(a, z).astype(np.float64)
     if light is not None:
         x, y = relight.exit_radiance(got, light), relight.exit_radiance(tc, light)
-        num, den = np.linalg.norm(x - y, axis=1), np.linalg.norm(y, axis=1)
+        num = np.linalg.norm(x - y, axis=1)
+        den = np.full(len(f), np.linalg.norm(y, axis=1).mean())  # of the mean radiance: dark triangles do not blow up
     else:
         num, den = np.linalg.norm((got - tc).reshape(len(f), -1), axis=1), np.linalg.norm(tc.reshape(len(f), -1), axis=1)
     return np.divide(num, den, out=np.zeros(len(f)), where=den > 0)
