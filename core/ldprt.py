@@ -630,6 +630,8 @@ class Settings:
 JOB_CHUNK = 4096
 # Work units per vertex of the coherence pass, relative to the fit's 1 (for the progress bar).
 COHERE_COST = 0.4
+ALIGN_SHARE = 0.15  # of COHERE_COST: the traversal; the rest the refits
+COHERE_CHUNK = 2048  # rows per refit chunk of one colour class
 
 
 def job_chunk(order: int, lobes: int) -> int:
@@ -709,29 +711,64 @@ class FitJob(jobs.ChunkedJob):
         yield jobs.Pass("fit", items, work, reduce, cost=lambda it: it[2] - it[1])
         if not self.faces:
             return
-        from . import ldprt_coherent
+        from . import ldprt_coherent as lc
 
-        def cohere(name):
+        # coherence: the traversal per mesh (cheap, sequential), then each sweep's colour
+        # classes as parallel passes of row chunks (core.ldprt_coherent.Smoother)
+        names = sorted(self.faces)
+        state = {}
+
+        def align(name):
             t, _ = self.inputs[name]
-            s, G, err2 = (x.copy() for x in self.raw[name])
+            s, G, err2 = self.raw[name]
             f = self.faces[name]
-            before = ldprt_coherent.coherence_summary(ldprt_coherent.triangle_coherence(
-                *_finish(s, G, err2, t, self.order)[:2], t, f))
+            before = lc.coherence_summary(lc.triangle_coherence(*_finish(s, G, err2, t, self.order)[:2], t, f))
+            graph = lc.Graph(lc.edges_from_faces(f, len(t)), len(t))
             try:
-                ldprt_coherent.cohere(ldprt_coherent.Graph(ldprt_coherent.edges_from_faces(f, len(t)), len(t)),
-                                      t, s, G, err2, self.order, faces=f, stop=self._stop)
+                lc.align(graph, s, G, self.order, stop=self._stop)
             except Stopped:
                 return None
-            after = ldprt_coherent.coherence_summary(ldprt_coherent.triangle_coherence(
-                *_finish(s, G, err2, t, self.order)[:2], t, f))
-            return s, G, err2, {"before": before, "after": after}
+            return graph, before
 
-        def keep(name, res):
-            self.raw[name][:] = res[:3]
-            self.coherence[name] = res[3]
+        def aligned(name, res):
+            t, _ = self.inputs[name]
+            state[name] = (lc.Smoother(res[0], self.faces[name], t, *self.raw[name], self.order), res[1])
 
-        yield jobs.Pass("cohere", sorted(self.faces), cohere, keep,
-                        cost=lambda name: COHERE_COST * len(self.inputs[name][0]))
+        share = COHERE_COST * ALIGN_SHARE
+        yield jobs.Pass("cohere", names, align, aligned, cost=lambda name: share * len(self.inputs[name][0]))
+        per_row = COHERE_COST * (1.0 - ALIGN_SHARE) / lc.SWEEPS
+        for _sweep in range(lc.SWEEPS):
+            flagged = {name: state[name][0].flag() for name in names}
+            for c in range(max(len(state[n][0].classes) for n in names)):
+                items = []
+                for name in names:
+                    sm = state[name][0]
+                    if c >= len(sm.classes):
+                        continue
+                    rows, full = flagged[name][c], len(sm.classes[c])
+                    parts = max(1, -(-len(rows) // COHERE_CHUNK))
+                    for j in range(parts):
+                        items.append((name, rows[j * COHERE_CHUNK:(j + 1) * COHERE_CHUNK], full / parts))
+
+                def refit(item):
+                    name, rows, _ = item
+                    if len(rows) == 0:
+                        return None
+                    try:
+                        return state[name][0].refit(rows, self._stop)
+                    except Stopped:
+                        return None
+
+                def apply(item, res):
+                    if res is not None:
+                        state[item[0]][0].apply(res)
+
+                yield jobs.Pass("cohere", items, refit, apply, cost=lambda it: per_row * it[2])
+        for name in names:
+            t, _ = self.inputs[name]
+            after = lc.coherence_summary(lc.triangle_coherence(*_finish(*self.raw[name], t, self.order)[:2], t,
+                                                               self.faces[name]))
+            self.coherence[name] = {"before": state[name][1], "after": after}
 
     def finish(self, rays: int) -> ProductResult:
         for name, (t, _) in self.inputs.items():

@@ -190,6 +190,14 @@ def _flip(s, G, mask):
     return s, G
 
 
+def _sum_by(owner, values, n):
+    """Sum of ``values`` (m, ...) per ``owner`` (m,) into (n, ...) (bincount per component:
+    much faster than ``np.add.at``)."""
+    flat = values.reshape(len(values), -1)
+    out = np.stack([np.bincount(owner, flat[:, j], minlength=n) for j in range(flat.shape[1])], 1)
+    return out.reshape((n,) + values.shape[1:])
+
+
 def _neighbour_axes(graph, s, E, rows):
     """Energy-weighted sum (len(rows), K, 3) of the neighbours' axes, each lobe k's neighbours
     sign-aligned to the node's own axis k."""
@@ -205,8 +213,7 @@ def _neighbour_axes(graph, s, E, rows):
     sw = s[w]
     dots = np.einsum("eki,eki->ek", sw, s[rows][owner])
     contrib = sw * (np.sqrt(E[w]) * np.where(dots < 0, -1.0, 1.0))[..., None]
-    np.add.at(R, owner, contrib)
-    return R
+    return _sum_by(owner, contrib, len(rows))
 
 
 def _lobe_distance(s1, G1, s2, G2, order):
@@ -230,10 +237,11 @@ def _match(own_s, own_G, own_E, R, perms, owner=None, nb_s=None, nb_G=None, orde
     agreeing with the energy-weighted neighbour axes ``R`` (n, K, 3)."""
     n, K = own_s.shape[:2]
     if K > 1:
-        cost = np.zeros((n, len(perms)))
-        for j, p in enumerate(perms):
-            d = _lobe_distance(own_s[owner][:, p], own_G[owner][:, p], nb_s, nb_G, order).sum(axis=1)
-            cost[:, j] = np.bincount(owner, d, minlength=n)
+        # pairwise lobe distances own i vs neighbour k, summed over each node's neighbours
+        D = _lobe_distance(own_s[owner][:, :, None], own_G[owner][:, :, None], nb_s[:, None], nb_G[:, None], order)
+        Dn = np.stack([np.bincount(owner, D[:, i, k], minlength=n) for i in range(K) for k in range(K)], 1)
+        Dn = Dn.reshape(n, K, K)
+        cost = Dn[:, perms, np.arange(K)].sum(axis=2)  # (n, P): Σ_k D[own perm[k], neighbour k]
         # another order only where it matches clearly better than the fit's own (greedy) order
         best = np.argmin(cost, axis=1)
         best = np.where(cost[np.arange(n), best] < REORDER * cost[:, 0], best, 0)
@@ -281,8 +289,7 @@ def align(graph, s, G, order, stop=None):
         # seeds keep the fit's order (greedy: the strongest single lobe first) and sign rule
         if len(rest):
             owner, w = _pairs(graph, rest, done)
-            R = np.zeros((len(rest), K, 3))
-            np.add.at(R, owner, s[w] * np.sqrt(E[w])[..., None])
+            R = _sum_by(owner, s[w] * np.sqrt(E[w])[..., None], len(rest))
             s_o, G_o, E_o = _match(s[rest], G[rest], E[rest], R, perms, owner, s[w], G[w], order)
             s[rest], G[rest], E[rest] = s_o, G_o, E_o
         done[layer] = True
@@ -319,27 +326,25 @@ def _corner_table(faces, V):
     return indptr, tri[o]
 
 
-def _triangle_sq_error(s, G, faces, t, order, tris, who=None, s_who=None, G_who=None):
-    """Squared SH error (len(tris),) of the centroid interpolation of triangles ``tris``, with
-    corner ``who`` (node per triangle) replaced by lobes ``s_who, G_who`` if given."""
+def _centroid_sq_error(a_sum, g_sum, tbar, order):
+    """Squared SH error (T,) of the lobes with summed corner axes ``a_sum`` (T, K, 3) and
+    summed ``G`` (T, K, n, 3) (averaged: /3) against the interpolated transfer ``tbar``."""
     from . import ldprt
 
-    f = faces[tris]
-    sc = s[f]  # (T, 3, K, 3)
-    Gc = G[f]
-    if who is not None:
-        hit = f == who[:, None]
-        sc = np.where(hit[:, :, None, None], s_who[:, None], sc)
-        Gc = np.where(hit[:, :, None, None, None], G_who[:, None], Gc)
-    a = sc.mean(axis=1)
-    n = np.linalg.norm(a, axis=-1, keepdims=True)
-    a = a / np.where(n > 1e-12, n, 1.0)
-    g = Gc.mean(axis=1)  # (T, K, n, 3) of G = c_l z_l
+    n = np.linalg.norm(a_sum, axis=-1, keepdims=True)
+    a = a_sum / np.where(n > 1e-12, n, 1.0)
     Y = ldprt._basis(a, order)  # (T, K, n²)
-    bands = sh_band_of(order)
-    f_sh = np.einsum("tki,tkic->tic", Y, g[:, :, bands, :])
-    d = f_sh - t[f].mean(axis=1)
+    d = -tbar
+    for l in range(order):
+        sl = slice(l * l, (l + 1) * (l + 1))
+        d[:, sl, :] += Y[:, :, sl].transpose(0, 2, 1) @ (g_sum[:, :, l, :] / 3.0)
     return np.einsum("tic,tic->t", d, d)
+
+
+def _triangle_sq_error(s, G, faces, t, order, tris):
+    """Squared SH error (len(tris),) of the centroid interpolation of triangles ``tris``."""
+    f = faces[tris]
+    return _centroid_sq_error(s[f].sum(axis=1), G[f].sum(axis=1), t[f].mean(axis=1), order)
 
 
 def sh_band_of(order):
@@ -348,79 +353,105 @@ def sh_band_of(order):
     return sh.band_of(order)
 
 
+class Smoother:
+    """Steps 2–3 (module docstring) on the state ``s, G, err2`` (changed in place by
+    :meth:`apply`). Per sweep: :meth:`flag`, then for every colour class its rows in chunks:
+    :meth:`refit` (pure: reads the state, may run on worker threads — the rows of one class
+    are never neighbours, so one chunk's writes are never another's inputs) and :meth:`apply`."""
+
+    def __init__(self, graph, faces, t, s, G, err2, order, iterations=SWEEP_ITERATIONS):
+        self.graph, self.t, self.s, self.G, self.err2, self.order = graph, t, s, G, err2, order
+        self.faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        self.iterations = iterations
+        V = len(t)
+        self.norm2 = np.einsum("vij,vij->v", t, t)
+        self.band_norm2 = np.einsum("vij,vij->v", t[:, 1:], t[:, 1:])
+        self.err_ind = np.sqrt(np.divide(err2, self.norm2, out=np.zeros(V), where=self.norm2 > 0))
+        self.cptr, self.ctri = _corner_table(self.faces, V)
+        self.classes = colour_classes(graph)
+        self.tri_norm2 = np.einsum("tic,tic->t", *(2 * (t[self.faces].mean(axis=1),)))
+
+    def flag(self) -> list:
+        """Per colour class the rows to refit this sweep: corners of triangles whose centroid
+        error exceeds their corners' fit error by ``TRIGGER`` (only those that have triangles)."""
+        f, V = self.faces, len(self.t)
+        rel = np.sqrt(np.divide(_triangle_sq_error(self.s, self.G, f, self.t, self.order, np.arange(len(f))),
+                                self.tri_norm2, out=np.zeros(len(f)), where=self.tri_norm2 > 0))
+        corner = np.sqrt(np.divide(self.err2, self.norm2, out=np.zeros(V), where=self.norm2 > 0))[f].max(axis=1)
+        flagged = np.zeros(V, bool)
+        flagged[f[rel > corner + TRIGGER].reshape(-1)] = True
+        flagged &= np.diff(self.cptr) > 0
+        return [rows[flagged[rows]] for rows in self.classes]
+
+    def refit(self, rows, stop=None):
+        """Best lobes for ``rows`` (one colour class's, or part of it) against fixed neighbours:
+        ``(rows, s, G, err2)`` for the rows that change."""
+        from . import ldprt
+
+        s, G, t, order, faces = self.s, self.G, self.t, self.order, self.faces
+        cptr, ctri, norm2 = self.cptr, self.ctri, self.norm2
+        cnt = cptr[rows + 1] - cptr[rows]
+        owner = np.repeat(np.arange(len(rows)), cnt)
+        idx = np.repeat(cptr[rows] - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt) + np.arange(int(cnt.sum()))
+        tris = ctri[idx]
+        who = rows[owner]
+        inv = 1.0 / np.maximum(self.tri_norm2[tris], 1e-300)  # relative: every triangle counts alike
+
+        def score(e2):  # per node: Σ and max over its triangles of the relative squared error
+            r2 = e2 * inv
+            mx = np.zeros(len(rows))
+            np.maximum.at(mx, owner, r2)
+            return np.bincount(owner, r2, minlength=len(rows)), mx
+
+        fc = faces[tris]
+        tbar = t[fc].mean(axis=1)
+        s_sum, G_sum = s[fc].sum(axis=1), G[fc].sum(axis=1)
+        s_other, G_other = s_sum - s[who], G_sum - G[who]  # the two corners that stay
+        cur, cur_max = score(_centroid_sq_error(s_sum, G_sum, tbar.copy(), order))
+        E = _energy(G, order)
+        R = _neighbour_axes(self.graph, s, E, rows)
+        Rn = np.linalg.norm(R, axis=2)
+        own = s[rows]
+        target = np.where((Rn > 0)[..., None], R / np.where(Rn > 0, Rn, 1.0)[..., None], own)
+        Er = E[rows]
+        share = Er / np.maximum(Er.sum(axis=1, keepdims=True), 1e-300)
+        tt = t[rows]
+        mu = SMOOTHNESS * norm2[rows][:, None] * share
+        limit = np.maximum(Er.sum(axis=1), ENERGY_LIMIT * self.band_norm2[rows])
+        best_s, best_G, best_e, best = own, G[rows], self.err2[rows], cur
+        changed = np.zeros(len(rows), bool)
+        G_t, r_t, _ = ldprt._solve(ldprt._basis(target, order), tt, order, target)
+        cands = [(target, G_t, ldprt._sq_error(r_t)),
+                 ldprt._refine(target.copy(), tt, order, self.iterations, target, mu, stop)]
+        for s_c, G_c, e_c in cands:
+            s_c, G_c = _flip(s_c, G_c, np.einsum("nki,nki->nk", s_c, own) < 0)
+            rel = np.sqrt(np.divide(e_c, norm2[rows], out=np.zeros(len(rows)), where=norm2[rows] > 0))
+            tri_e, tri_max = score(_centroid_sq_error(s_other + s_c[owner], G_other + G_c[owner], tbar.copy(), order))
+            ok = (tri_e < best) & (tri_max <= cur_max) & (rel <= self.err_ind[rows] + TOLERANCE) \
+                & (_energy(G_c, order).sum(axis=1) <= limit)
+            best_s = np.where(ok[:, None, None], s_c, best_s)
+            best_G = np.where(ok[:, None, None, None], G_c, best_G)
+            best_e = np.where(ok, e_c, best_e)
+            best = np.where(ok, tri_e, best)
+            changed |= ok
+        return rows[changed], best_s[changed], best_G[changed], best_e[changed]
+
+    def apply(self, res):
+        rows, s, G, e = res
+        self.s[rows], self.G[rows], self.err2[rows] = s, G, e
+
+
 def smooth(graph, faces, t, s, G, err2, order, sweeps=SWEEPS, iterations=SWEEP_ITERATIONS, stop=None):
-    """Steps 2–3: per colour class, candidates from the neighbours (their mean axes, refined by
-    LM with the smoothness term; and the same axes with least-squares coefficients) replace a
-    node's lobes where they lower the squared centroid error of its triangles and keep its fit
-    error within ``TOLERANCE`` of the independent optimum (in place)."""
+    """Steps 2–3, single-threaded, in place (:class:`Smoother`)."""
     from . import ldprt
 
-    V, K, _ = s.shape
-    faces = np.asarray(faces, dtype=np.int64)
-    norm2 = np.einsum("vij,vij->v", t, t)
-    band_norm2 = np.einsum("vij,vij->v", t[:, 1:], t[:, 1:])
-    err_ind = np.sqrt(np.divide(err2, norm2, out=np.zeros(V), where=norm2 > 0))
-    cptr, ctri = _corner_table(faces, V)
-    classes = colour_classes(graph)
-    tri_norm2 = np.einsum("tic,tic->t", *(2 * (t[faces].mean(axis=1),)))
+    sm = Smoother(graph, faces, t, s, G, err2, order, iterations)
     for _ in range(sweeps):
-        # only the corners of triangles whose centroid error is well above their corners' fit error
-        rel = np.sqrt(np.divide(_triangle_sq_error(s, G, faces, t, order, np.arange(len(faces))), tri_norm2,
-                                out=np.zeros(len(faces)), where=tri_norm2 > 0))
-        corner_err = np.sqrt(np.divide(err2, norm2, out=np.zeros(V), where=norm2 > 0))[faces].max(axis=1)
-        flagged = np.zeros(V, bool)
-        flagged[faces[rel > corner_err + TRIGGER].reshape(-1)] = True
-        if not flagged.any():
-            break
-        for rows in classes:
+        for rows in sm.flag():
             if stop is not None and stop():
                 raise ldprt.Stopped()
-            rows = rows[flagged[rows]]
-            cnt = cptr[rows + 1] - cptr[rows]
-            rows = rows[cnt > 0]
-            if len(rows) == 0:
-                continue
-            cnt = cptr[rows + 1] - cptr[rows]
-            owner = np.repeat(np.arange(len(rows)), cnt)
-            idx = np.repeat(cptr[rows] - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt) + np.arange(int(cnt.sum()))
-            tris = ctri[idx]
-            who = rows[owner]
-            inv = 1.0 / np.maximum(tri_norm2[tris], 1e-300)  # relative: every triangle counts alike
-
-            def score(e2):  # per node: Σ and max over its triangles of the relative squared error
-                r2 = e2 * inv
-                mx = np.zeros(len(rows))
-                np.maximum.at(mx, owner, r2)
-                return np.bincount(owner, r2, minlength=len(rows)), mx
-
-            cur, cur_max = score(_triangle_sq_error(s, G, faces, t, order, tris))
-            E = _energy(G, order)
-            R = _neighbour_axes(graph, s, E, rows)
-            Rn = np.linalg.norm(R, axis=2)
-            own = s[rows]
-            target = np.where((Rn > 0)[..., None], R / np.where(Rn > 0, Rn, 1.0)[..., None], own)
-            Er = E[rows]
-            share = Er / np.maximum(Er.sum(axis=1, keepdims=True), 1e-300)
-            tt = t[rows]
-            mu = SMOOTHNESS * norm2[rows][:, None] * share
-            limit = np.maximum(Er.sum(axis=1), ENERGY_LIMIT * band_norm2[rows])
-            best_s, best_G, best_e, best = own, G[rows], err2[rows], cur
-            cands = []
-            Y = ldprt._basis(target, order)
-            G_t, r_t, _ = ldprt._solve(Y, tt, order, target)
-            cands.append((target, G_t, ldprt._sq_error(r_t)))
-            cands.append(ldprt._refine(target.copy(), tt, order, iterations, target, mu, stop))
-            for s_c, G_c, e_c in cands:
-                s_c, G_c = _flip(s_c, G_c, np.einsum("nki,nki->nk", s_c, own) < 0)
-                rel = np.sqrt(np.divide(e_c, norm2[rows], out=np.zeros(len(rows)), where=norm2[rows] > 0))
-                tri_e, tri_max = score(_triangle_sq_error(s, G, faces, t, order, tris, who, s_c[owner], G_c[owner]))
-                ok = (tri_e < best) & (tri_max <= cur_max) & (rel <= err_ind[rows] + TOLERANCE) \
-                    & (_energy(G_c, order).sum(axis=1) <= limit)
-                best_s = np.where(ok[:, None, None], s_c, best_s)
-                best_G = np.where(ok[:, None, None, None], G_c, best_G)
-                best_e = np.where(ok, e_c, best_e)
-                best = np.where(ok, tri_e, best)
-            s[rows], G[rows], err2[rows] = best_s, best_G, best_e
+            if len(rows):
+                sm.apply(sm.refit(rows, stop))
     return s, G, err2
 
 
