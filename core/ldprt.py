@@ -723,12 +723,7 @@ class FitJob(jobs.ChunkedJob):
             s, G, err2 = self.raw[name]
             f = self.faces[name]
             before = lc.coherence_summary(lc.triangle_coherence(*_finish(s, G, err2, t, self.order)[:2], t, f))
-            graph = lc.Graph(lc.edges_from_faces(f, len(t)), len(t))
-            try:
-                lc.align(graph, s, G, self.order, stop=self._stop)
-            except Stopped:
-                return None
-            return graph, before
+            return lc.Graph(lc.edges_from_faces(f, len(t)), len(t)), before
 
         def aligned(name, res):
             t, _ = self.inputs[name]

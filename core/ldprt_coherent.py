@@ -47,7 +47,7 @@ import numpy as np
 
 TOLERANCE = 0.003
 SMOOTHNESS = 0.05
-SWEEPS = 1
+SWEEPS = 2
 SWEEP_ITERATIONS = 3
 REORDER = 0.5  # a lobe permutation must cut the lobe distance to the neighbours below this fraction
 TRIGGER = 0.01  # a triangle whose centroid error exceeds its corners' fit error by this much gets its corners refitted
@@ -359,7 +359,7 @@ class Smoother:
     :meth:`refit` (pure: reads the state, may run on worker threads — the rows of one class
     are never neighbours, so one chunk's writes are never another's inputs) and :meth:`apply`."""
 
-    def __init__(self, graph, faces, t, s, G, err2, order, iterations=SWEEP_ITERATIONS):
+    def __init__(self, graph, faces, t, s, G, err2, order, iterations=SWEEP_ITERATIONS, traverse=True):
         self.graph, self.t, self.s, self.G, self.err2, self.order = graph, t, s, G, err2, order
         self.faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
         self.iterations = iterations
@@ -369,7 +369,25 @@ class Smoother:
         self.err_ind = np.sqrt(np.divide(err2, self.norm2, out=np.zeros(V), where=self.norm2 > 0))
         self.cptr, self.ctri = _corner_table(self.faces, V)
         self.classes = colour_classes(graph)
+        self.perms = np.array(list(itertools.permutations(range(s.shape[1]))))
         self.tri_norm2 = np.einsum("tic,tic->t", *(2 * (t[self.faces].mean(axis=1),)))
+        self.alt = None
+        if traverse:
+            # step 1's traversal: taken for the whole mesh where it lowers the summed squared
+            # relative centroid error (it fixes whole regions of flipped signs, which no
+            # vertex-by-vertex move can); the loser is offered to every vertex as a candidate
+            # (measured: imposed, it helps the cow and hurts Spot and texel maps)
+            alt = align(graph, s.copy(), G.copy(), order)
+            if self._total(*alt) < self._total(s, G):
+                self.alt = (s.copy(), G.copy())
+                s[:], G[:] = alt
+            else:
+                self.alt = alt
+
+    def _total(self, s, G):
+        f = self.faces
+        e = _triangle_sq_error(s, G, f, self.t, self.order, np.arange(len(f)))
+        return float(np.divide(e, self.tri_norm2, out=np.zeros(len(f)), where=self.tri_norm2 > 0).sum())
 
     def flag(self) -> list:
         """Per colour class the rows to refit this sweep: corners of triangles whose centroid
@@ -421,10 +439,17 @@ class Smoother:
         best_s, best_G, best_e, best = own, G[rows], self.err2[rows], cur
         changed = np.zeros(len(rows), bool)
         G_t, r_t, _ = ldprt._solve(ldprt._basis(target, order), tt, order, target)
-        cands = [(target, G_t, ldprt._sq_error(r_t)),
-                 ldprt._refine(target.copy(), tt, order, self.iterations, target, mu, stop)]
-        for s_c, G_c, e_c in cands:
-            s_c, G_c = _flip(s_c, G_c, np.einsum("nki,nki->nk", s_c, own) < 0)
+        # the vertex's own lobes with the order and signs of its neighbours (the same function)
+        owner_n, w = _pairs(self.graph, rows)
+        s_m, G_m, _ = _match(own, G[rows], Er, R, self.perms, owner_n, s[w], G[w], order)
+        cands = [(s_m, G_m, self.err2[rows], False)]
+        if self.alt is not None:  # the traversal's order and signs (the same functions)
+            cands.append((self.alt[0][rows], self.alt[1][rows], self.err2[rows], False))
+        cands += [(target, G_t, ldprt._sq_error(r_t), True),
+                 ldprt._refine(target.copy(), tt, order, self.iterations, target, mu, stop) + (True,)]
+        for s_c, G_c, e_c, resign in cands:
+            if resign:
+                s_c, G_c = _flip(s_c, G_c, np.einsum("nki,nki->nk", s_c, own) < 0)
             rel = np.sqrt(np.divide(e_c, norm2[rows], out=np.zeros(len(rows)), where=norm2[rows] > 0))
             tri_e, tri_max = score(_centroid_sq_error(s_other + s_c[owner], G_other + G_c[owner], tbar.copy(), order))
             ok = (tri_e < best) & (tri_max <= cur_max) & (rel <= self.err_ind[rows] + TOLERANCE) \
@@ -459,7 +484,6 @@ def cohere(graph, t, s, G, err2, order, faces=None, stop=None):
     """All three steps on a whole mesh; ``s, G, err2`` as from the independent fit (float64,
     changed in place and returned). Without ``faces`` (texels: a grid graph) the triangles of
     the smoothing step are the grid's (each 2×2 block split in two)."""
-    align(graph, s, G, order, stop=stop)
     if faces is not None and s.shape[1] >= 1:
         smooth(graph, faces, t, s, G, err2, order, stop=stop)
     return s, G, err2

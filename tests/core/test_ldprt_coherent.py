@@ -252,3 +252,31 @@ def test_cancel_ends_an_order_8_four_lobe_fit_quickly():
     assert "cancelled" in done and job.result is None
     print(f"cancel took {done['cancelled'] - t0:.2f} s")
     assert done["cancelled"] - t0 < 2.0  # before: one 4096-vertex chunk, 9-11 s
+
+
+def test_texel_ldprt_maps_are_coherent_over_the_texel_grid():
+    """High -> low texel LDPRT maps (3 lobes): the texel-grid coherence figure (2×2 blocks as
+    triangles, what a bilinear lookup blends) drops, each texel within TOLERANCE of its
+    independent fit."""
+    from core import texel, transfer as tr
+    from tests.core.test_texels import QUAD_F, QUAD_UV, QUAD_V, displaced
+
+    R = 24
+    hv, hf, _ = displaced()
+    res = texel.bake([MeshInput("high", hv, hf, albedo=0.8)],
+                     [texel.TexelTarget(MeshInput("low", QUAD_V, QUAD_F, albedo=0.8), QUAD_UV, high=("high",), cage=0.4)],
+                     tr.BakeSettings(order=3, samples=128), texel.TexelSettings(resolution=R, margin=0, ldprt=3))
+    a = res.arrays["low"]
+    c = res.metadata["ldprt"]["coherence"]["targets"]["low"]
+    print("texel coherence before", c["before"], "after", c["after"])
+    assert c["after"]["p99"] < c["before"]["p99"] and c["after"]["mean"] < c["before"]["mean"]
+    rows = np.flatnonzero(a["coverage"].reshape(-1) > 0)
+    t = a["transfer"].reshape(R * R, 9, 3)[rows].astype(np.float64)
+    _, _, e0 = ldprt.fit(t, 3)
+    e1 = a["error"].reshape(-1)[rows]
+    assert np.all(e1 <= e0 + ldprt_coherent.TOLERANCE + 1e-5)
+    # the stored maps are the coherent fit of the grid: recompute the figure from them
+    f = ldprt_coherent.grid_faces(rows, R, R)
+    got = ldprt_coherent.coherence_summary(ldprt_coherent.triangle_coherence(
+        a["axes"].reshape(R * R, 3, 3)[rows], a["zh"].reshape(R * R, 3, 3, 3)[rows], t, f))
+    assert abs(got["mean"] - c["after"]["mean"]) < 1e-3 * max(1.0, c["after"]["mean"])
