@@ -47,10 +47,10 @@ import numpy as np
 
 TOLERANCE = 0.003
 SMOOTHNESS = 0.05
-SWEEPS = 2
+SWEEPS = 1
 SWEEP_ITERATIONS = 3
 REORDER = 0.5  # a lobe permutation must cut the lobe distance to the neighbours below this fraction
-TRIGGER = 0.01  # a triangle whose centroid error exceeds its corners' fit error by this much gets its corners refitted
+TRIGGER = 0.03  # a triangle whose centroid error exceeds its corners' fit error by this much gets its corners refitted (0.01 measured no better, 2x slower)
 ENERGY_LIMIT = 1.25  # lobe energies (bands >= 1) summed, relative to the transfer's: a refit may not exceed it
 
 
