@@ -55,14 +55,19 @@ def test_bake_with_ldprt_stores_the_fit_of_the_bake_in_tangent_space(addon, clea
         fr = _frames(addon, obj, meta["uv_map"])
         axes = tangents.decode(data["axes_ts"], fr)
         t = products.get("sh_transfer").writer.read(obj)
-        a_ref, z_ref, e_ref = core_ldprt.fit(t, 2)
+        # the bake fits coherent lobes over the mesh (issue 17): so does the reference; the fit
+        # runs in the world frame there and here in the object frame, and the coherence pass may
+        # take any lobes within TOLERANCE of a vertex's optimum, so the two agree to that
+        tris = _m(addon, "extract").read_triangles(obj.data)
+        a_ref, z_ref, e_ref = core_ldprt.fit(t, 2, faces=tris)
+        tol = 2e-3 + _m(addon, "core.ldprt_coherent").TOLERANCE
         ok = ~fr.degenerate & ~fr.seam      # seams (here: the flat-shaded sphere) are approximate
         checked += int(ok.sum())
         rel = np.abs(core_ldprt.to_sh(axes, data["zh"]) - core_ldprt.to_sh(a_ref, z_ref))
         scale = np.abs(t).max()
         if ok.any():
-            assert rel[ok].max() < 2e-3 * scale, rel[ok].max() / scale
-        np.testing.assert_allclose(data["error"][ok], e_ref[ok], atol=2e-3)
+            assert rel[ok].max() < tol * scale, rel[ok].max() / scale
+        np.testing.assert_allclose(data["error"][ok], e_ref[ok], atol=tol)
         assert meta["error_summary"]["mean"] == pytest.approx(float(data["error"].mean()), abs=1e-6)
         assert meta["fallback_vertices"] == int(fr.degenerate.sum())
     assert checked >= len(plane.data.vertices)
@@ -74,13 +79,15 @@ def test_fit_ldprt_operator_and_clear(addon, clean_scene):
     assert bpy.ops.prt.fit_ldprt(lobes=3, scope="ALL") == {"FINISHED"}
     W = products.get("ldprt").writer
     meta = W.metadata(grid)
-    assert meta["error_summary"]["max"] < 1e-3          # the field is three lobes: nearly exact
+    # the field is three lobes: nearly exact (the coherence pass may spend TOLERANCE, issue 17)
+    assert meta["error_summary"]["max"] < 1e-3 + _m(addon, "core.ldprt_coherent").TOLERANCE
     assert meta["uv_map"] == "UVMap" and not meta["uv_generated"] and meta["fallback_vertices"] == 0
     assert meta["source"]["order"] == 4 and meta["source"]["mode"] == "shadowed"
     # a grid's UV map gives T = +X, B = +Y, N = +Z: the tangent-space axes are the object-space
     # axes of the core fit of the stored transfer (3 lobes at order 4 are not unique: compare fits)
     t = products.get("sh_transfer").writer.read(grid)
-    axes, zh, _err = _m(addon, "core.ldprt").fit(t, 3)
+    tris = _m(addon, "extract").read_triangles(grid.evaluated_get(bpy.context.evaluated_depsgraph_get()).data)
+    axes, zh, _err = _m(addon, "core.ldprt").fit(t, 3, faces=tris)  # coherent over the mesh, as the operator
     got = W.read(grid)
     np.testing.assert_allclose(got["axes_ts"], axes, atol=1e-5)
     np.testing.assert_allclose(got["zh"], zh, atol=1e-5)
