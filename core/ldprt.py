@@ -494,31 +494,29 @@ def _finish(s, G, err2, t, order):
     return s.astype(np.float32), z.astype(np.float32), rel.astype(np.float32)
 
 
-def fit(transfer, lobes: int = 1, iterations: int = FIELDS[1].default, normals=None, faces=None, edges=None,
-        stop=None):
+def fit(transfer, lobes: int = 1, iterations: int = FIELDS[1].default, normals=None, faces=None, stop=None):
     """Fit ``lobes`` ZH lobes per vertex.
 
     transfer : (V, n², 3) SH transfer (any frame; the axes come out in the same frame).
     normals : (V, 3) or None, fallback axes where the transfer has no direction (zero rows).
-    faces : (F, 3) triangles over the V vertices (or ``edges`` (E, 2), e.g.
-    :func:`core.ldprt_coherent.grid_edges` for texels), or None: with a graph the lobes are
-    made spatially coherent (:mod:`core.ldprt_coherent`: consistent order and sign, warm starts
-    from the neighbours, each vertex within ``TOLERANCE`` of its independent optimum);
-    without one every vertex is fitted on its own.
+    faces : (F, 3) triangles over the V vertices (texels: :func:`core.ldprt_coherent.grid_faces`),
+    or None: with faces the lobes are made spatially coherent (:mod:`core.ldprt_coherent`:
+    consistent signs and order, warm starts from the neighbours, each vertex within
+    ``TOLERANCE`` of its independent optimum); without, every vertex is fitted on its own.
     stop : a callable polled between iterations; true raises :class:`Stopped`.
     Returns ``axes (V, K, 3) float32, zh (V, K, n, 3) float32, error (V,) float32``.
     """
     t, order = check_inputs(transfer, lobes)
     V = len(t)
     fallback = _fallback_axes(normals, V)
-    graph = _graph(faces, edges, V)
+    graph = _graph(faces, V)
     s = np.zeros((V, lobes, 3))
     G = np.zeros((V, lobes, order, 3))
     err2 = np.zeros(V)
     for a in range(0, V, _CHUNK):
         b = min(V, a + _CHUNK)
         s[a:b], G[a:b], err2[a:b] = _fit_block(t[a:b], order, lobes, int(iterations), fallback[a:b], stop, raw=True)
-    if graph is not None and lobes > 0:
+    if graph is not None:
         from . import ldprt_coherent
 
         ldprt_coherent.cohere(graph, t, s, G, err2, order, faces=faces, stop=stop)
@@ -546,14 +544,12 @@ def cohere_fitted(transfer, axes, zh, error, faces, stop=None):
     return out[0], out[1], out[2], {"before": before, "after": after}
 
 
-def _graph(faces, edges, V):
+def _graph(faces, V):
+    if faces is None:
+        return None
     from . import ldprt_coherent
 
-    if faces is not None:
-        return ldprt_coherent.Graph(ldprt_coherent.edges_from_faces(faces, V), V)
-    if edges is not None:
-        return ldprt_coherent.Graph(edges, V)
-    return None
+    return ldprt_coherent.Graph(ldprt_coherent.edges_from_faces(faces, V), V)
 
 
 def to_sh(axes, zh) -> np.ndarray:

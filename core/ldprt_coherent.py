@@ -12,16 +12,20 @@ order, or the function may be split differently. Given the mesh graph, :func:`co
    each vertex flips each lobe to the sign whose axis agrees with its already-visited
    neighbours' energy-weighted axes (``s·r ≥ 0``); it takes another lobe order only where
    that cuts the SH distance of corresponding lobes to those neighbours below ``REORDER``
-   of the fit's own (greedy, strongest-first) order — measured: reordering more freely makes
-   the triangles worse. A lobe without energy (the zero lobe of a vertex that K−1 lobes
-   already fit) takes the neighbours' axis.
-2. **Warm starts from the neighbours** (:func:`smooth`, ``SWEEPS`` sweeps). The corners of
-   triangles whose centroid error (below) exceeds their corners' fit error by ``TRIGGER``
+   of the fit's own (greedy, strongest-first) order. A lobe without energy (the zero lobe of
+   a vertex that K−1 lobes already fit) takes the neighbours' axis. The traversal only
+   relabels (every vertex keeps its function); the mesh takes it if it lowers the summed
+   squared relative centroid error of all triangles (it mends whole regions of flipped signs,
+   which no vertex-by-vertex move can), and offers the other labelling to every vertex as a
+   candidate of step 2 (measured: imposed, it helps the cow and hurts Spot and texel maps).
+2. **Warm starts from the neighbours** (:class:`Smoother`, ``SWEEPS`` sweeps). The corners
+   of triangles whose centroid error (below) exceeds their corners' fit error by ``TRIGGER``
    are refitted, one independent set of the graph (:func:`colour_classes`) at a time, so each
-   vertex is judged against fixed neighbours. Candidates: the neighbours' energy-weighted
-   mean axes ``r_k`` with least-squares coefficients, and the variable-projection
-   Levenberg–Marquardt of :mod:`core.ldprt` started *at* ``r_k`` with the smoothness term
-   ``SMOOTHNESS ‖t‖² Σ_k w_k ‖s_k − r_k‖²`` (``w_k`` the lobe's share of the energy).
+   vertex is judged against fixed neighbours. Candidates: the vertex's own lobes with the
+   signs/order that match its current neighbours, the other labelling of step 1, the
+   neighbours' energy-weighted mean axes ``r_k`` with least-squares coefficients, and the
+   variable-projection Levenberg–Marquardt of :mod:`core.ldprt` started *at* ``r_k`` with the
+   smoothness term ``SMOOTHNESS ‖t‖² Σ_k w_k ‖s_k − r_k‖²`` (``w_k`` the lobe's energy share).
 3. **Acceptance and tolerance.** A candidate replaces the vertex's lobes only if it lowers
    the sum over the vertex's triangles of their squared relative centroid error, raises
    none of them above the current worst, keeps the lobes' energy below ``ENERGY_LIMIT`` × the
@@ -481,10 +485,10 @@ def smooth(graph, faces, t, s, G, err2, order, sweeps=SWEEPS, iterations=SWEEP_I
 
 
 def cohere(graph, t, s, G, err2, order, faces=None, stop=None):
-    """All three steps on a whole mesh; ``s, G, err2`` as from the independent fit (float64,
-    changed in place and returned). Without ``faces`` (texels: a grid graph) the triangles of
-    the smoothing step are the grid's (each 2×2 block split in two)."""
-    if faces is not None and s.shape[1] >= 1:
+    """All three steps on a whole mesh (single-threaded); ``s, G, err2`` as from the
+    independent fit (float64, changed in place and returned); ``faces`` (F, 3) the triangles
+    the figure is judged on (texels: :func:`grid_faces`)."""
+    if faces is not None:
         smooth(graph, faces, t, s, G, err2, order, stop=stop)
     return s, G, err2
 
