@@ -159,6 +159,24 @@ def spot3():
     return t.astype(np.float64), f
 
 
+def surface_rel_rms(axes, zh, t, v, f, light):
+    """Area-weighted relRMS over the surface (15 barycentric points per triangle) of the exit
+    radiance of the interpolated lobes (axes interpolated and normalised, as the preview does)
+    against the interpolated PRT radiance (the PRT preview): the rest-pose preview comparison
+    without a renderer."""
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    bs = np.array([(i / 4, j / 4, 1 - i / 4 - j / 4) for i in range(5) for j in range(5 - i)]) * 0.9 + 0.1 / 3
+    num = den = 0.0
+    for b in bs:
+        ax = np.einsum("j,tjki->tki", b, axes[f])
+        ax /= np.linalg.norm(ax, axis=-1, keepdims=True)
+        got = ldprt.exit_radiance(ax, np.einsum("j,tjklc->tklc", b, zh[f]), light).astype(np.float64)
+        ref = relight.exit_radiance(np.einsum("j,tjic->tic", b, t[f]), light).astype(np.float64)
+        num += (area[:, None] * (got - ref) ** 2).sum()
+        den += (area[:, None] * ref ** 2).sum()
+    return float(np.sqrt(num / den))
+
+
 def test_coherent_lobes_interpolate_better_on_spot(spot3):
     """Spot, order 3, 3 lobes (the issue's preview case): the per-triangle centroid error of the
     interpolated lobes drops, and no vertex pays more than TOLERANCE of fit error for it."""
@@ -176,6 +194,16 @@ def test_coherent_lobes_interpolate_better_on_spot(spot3):
     # measured: mean 0.043 -> 0.037, p99 0.24 -> 0.21, max 0.47 -> 0.29
     assert after["max"] < 0.8 * before["max"] and after["p99"] < before["p99"] and after["mean"] < before["mean"]
     assert ra["p99"] < rb["p99"] and ra["max"] < rb["max"]
+    # over the whole surface, under the rotated Pisa courtyard: measured 2.92 % -> 1.76 %
+    # (the fit before issue 17: 2.61 %)
+    m = trimesh.load(str(data_path("spot.obj")), process=False, maintain_order=True)
+    v = np.asarray(m.vertices)
+    pisa = sh_rotate.rotate(envmap.project(imageio.read_image(data_path("probes/pisa.hdr")), 3),
+                            sh_rotate.euler_zyz_matrix(np.array([2.5]), np.array([0.6]), np.array([1.0]))[0])
+    s0 = surface_rel_rms(a0.astype(np.float64), z0.astype(np.float64), t, v, f, pisa)
+    s1 = surface_rel_rms(a1.astype(np.float64), z1.astype(np.float64), t, v, f, pisa)
+    print(f"  surface relRMS of the lobe-interpolated vs the PRT-interpolated radiance: {100 * s0:.2f} % -> {100 * s1:.2f} %")
+    assert s1 < 0.75 * s0
 
 
 def test_coherence_figure_against_brute_force():
