@@ -73,7 +73,7 @@ METADATA_KEYS = ("ldprt", "order", "lobes", "iterations", "sign_rule", "error_su
                  "coherence")
 FIELDS = (
     Field("lobes", int, 1, "LDPRT lobes", "zonal-harmonic lobes per vertex", minimum=1, maximum=MAX_LOBES),
-    Field("iterations", int, 10, "Fit iterations", "Levenberg-Marquardt iterations of the joint refinement after each added lobe",
+    Field("iterations", int, 8, "Fit iterations", "Levenberg-Marquardt iterations of the joint refinement after each added lobe",
           minimum=0, maximum=200, ui=False),
 )
 SIGN_RULE = ("axis chosen so that the lobe's band-1 coefficient summed over channels is >= 0; a lobe whose "

@@ -99,7 +99,7 @@ FIELDS = (
           "low-poly normal for the high-poly surface", minimum=0.0, ui_default=0.05),
     Field("ldprt", int, 0, "LDPRT lobes", "also fit this many zonal-harmonic lobes per texel (0 = none): "
           "tangent-space axis maps plus ZH coefficient images", minimum=0, maximum=ldprt.MAX_LOBES),
-    Field("iterations", int, 10, "Fit iterations", "Levenberg-Marquardt iterations of the LDPRT fit",
+    Field("iterations", int, 8, "Fit iterations", "Levenberg-Marquardt iterations of the LDPRT fit",
           minimum=0, maximum=200, ui=False),
     Field("packing", str, "rgb", "Image packing", "how the coefficient images are written (docs/texels.md)",
           choices=(("rgb", "RGB per coefficient", "one RGB image per SH coefficient (order 3: 9 images)"),
