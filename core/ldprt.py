@@ -16,16 +16,24 @@ band-1 part (below ``SIGN_BAND1`` of its coefficient norm) faces the vertex norm
 
 Fit (:func:`fit`), vectorised over all vertices at once:
 
-1. lobe 1 starts at the optimal linear direction: the top eigenvector of Σ_c d_c d_cᵀ with
-   ``d_c = (−t_11, −t_1−1, t_10)`` the band-1 vector (Condon–Shortley sign), which maximises
-   the band-1 part of the objective for axes shared by the channels;
-2. lobe k+1 starts greedily the same way on the residual of the k-lobe fit;
-3. after each added lobe, all axes are refined **jointly** by Levenberg–Marquardt on the
-   variable-projection problem: the coefficients are the exact least-squares solution for the
-   current axes (per band a K×K solve; Gram ``Y_l(s_j)·Y_l(s_k) = (2l+1)/4π P_l(s_j·s_k)``),
-   the axes move in their tangent planes with Kaufman's Jacobian ``−P⊥ (∂B/∂θ) z``;
+1. every lobe, the first included, starts from a **global search**: the matching-pursuit score
+   of ``SEARCH_DIRS`` hemisphere directions on the current residual (one matrix product,
+   :func:`_search_axes`); the ``SEARCH_TOP`` best of them and the residual's optimal linear
+   (band-1 eigenvector, shared by the channels) and band-2 axes are compared by their exact
+   joint least-squares error with the lobes already placed, and the best one is kept;
+2. after each added lobe, all axes are refined **jointly** by Levenberg–Marquardt on the
+   variable-projection problem: the coefficients are the exact (ridge-regularised, below)
+   least-squares solution for the current axes (per band a K×K solve; Gram
+   ``Y_l(s_j)·Y_l(s_k) = (2l+1)/4π P_l(s_j·s_k)``), the axes move in their tangent planes with
+   Kaufman's Jacobian ``−P⊥ (∂B/∂θ) z``;
+3. with several lobes the coefficients minimise ``‖t − t̂‖² + ENERGY_PENALTY Σ_k ‖lobe k‖²``:
+   it rules out nearly parallel lobes with large opposite coefficients, which fit a little
+   better at a vertex but interpolate across a triangle to garbage;
 4. the error never increases with K: a vertex where the K-lobe fit is worse than the
-   (K−1)-lobe one keeps the latter plus a zero lobe.
+   (K−1)-lobe one keeps the latter plus a zero lobe;
+5. with the mesh's faces (or a texel grid's edges), :mod:`core.ldprt_coherent` makes the lobes
+   spatially coherent: order and sign by a traversal, refits warm-started from the neighbours
+   where a triangle's interpolation is off, each vertex within a tolerance of its optimum.
 
 Error: per-vertex relative L2 over the sphere ``‖t − t̂‖ / ‖t‖`` (SH are orthonormal, so this
 is the coefficient norm over all bands and channels); 0 for zero transfer.
@@ -37,7 +45,9 @@ Product contract (registry kind ``ldprt``, domain ``vertex``; see :mod:`core.pro
     axis R s); the ZH coefficients do not change.
     Metadata keys: ``ldprt`` (the formulas above, in words), ``order``, ``lobes``,
     ``iterations``, ``sign_rule``, ``error_summary`` (mean / median / p95 / max of the error),
-    ``source`` (the transfer bake's metadata), ``timings``.
+    ``source`` (the transfer bake's metadata), ``timings``, ``coherence`` (only for a fit
+    with faces: the figure's definition, the tolerance, per target the per-triangle figure's
+    mean / p95 / p99 / max before and after the coherence pass).
 """
 from __future__ import annotations
 
@@ -59,14 +69,17 @@ ARRAYS = {
     "zh": ("(V, K, n, 3)", "float32", "ZH coefficient z_l per lobe, band, channel"),
     "error": ("(V,)", "float32", "relative L2 fit error over the sphere"),
 }
-METADATA_KEYS = ("ldprt", "order", "lobes", "iterations", "sign_rule", "error_summary", "source", "timings")
+METADATA_KEYS = ("ldprt", "order", "lobes", "iterations", "sign_rule", "error_summary", "source", "timings",
+                 "coherence")
 FIELDS = (
     Field("lobes", int, 1, "LDPRT lobes", "zonal-harmonic lobes per vertex", minimum=1, maximum=MAX_LOBES),
-    Field("iterations", int, 6, "Fit iterations", "Levenberg-Marquardt iterations of the joint refinement after each added lobe",
+    Field("iterations", int, 8, "Fit iterations", "Levenberg-Marquardt iterations of the joint refinement after each added lobe",
           minimum=0, maximum=200, ui=False),
 )
 SIGN_RULE = ("axis chosen so that the lobe's band-1 coefficient summed over channels is >= 0; a lobe whose "
-             "band-1 part is below 1e-3 of its coefficient norm faces the vertex normal instead")
+             "band-1 part is below 1e-3 of its coefficient norm faces the vertex normal instead; in a fit with "
+             "faces this holds at one seed vertex per connected part, every other vertex orders and signs its "
+             "lobes to agree with its already-fitted neighbours (s . s_neighbour >= 0)")
 SIGN_BAND1 = 1e-3
 FORMULA = ("lobe SH f_lm = c_l z_l Y_lm(s), c_l = sqrt(4 pi/(2l+1)); exit radiance = "
            "sum_k sum_l z_klc T_lc(s_k), T_lc(s) = c_l sum_m L_lmc Y_lm(s)")
@@ -78,6 +91,12 @@ FORMULA = ("lobe SH f_lm = c_l z_l Y_lm(s), c_l = sqrt(4 pi/(2l+1)); exit radian
 # evaluated exactly), and the relative error decrease below which a vertex has converged.
 _LM_START, _LM_UP, _LM_DOWN = 1e-3, 10.0, 0.3
 _RIDGE = 1e-7
+# Several lobes: the coefficients minimise ‖t − t̂‖² + ENERGY_PENALTY Σ_k ‖lobe k‖² (a ridge on
+# the Gram matrices, which are the lobes' energies). Without it, nearly parallel lobes with
+# large opposite coefficients (measured on the cow at order 6: lobe energies up to 5000× the
+# transfer's) win a little fit error and interpolate across a triangle to garbage. Costs a
+# lobe set without cancellation ~ENERGY_PENALTY of its relative error.
+ENERGY_PENALTY = 3e-4
 _FD_STEP = 1e-6
 _CONVERGED = 1e-6
 _CHUNK = 16384
@@ -86,6 +105,16 @@ SINGLE_LOBE_ITERATIONS = 3
 # measured on the bunny at order 4, K = 3: 2 steps give the full-refinement error within 3 %
 # at half the time.
 INTERMEDIATE_ITERATIONS = 2  # vertices per vectorised block (bounds the Jacobian's memory)
+
+
+COHERENCE_FIGURE = ("per triangle: relative L2 error over the sphere of the lobes interpolated to the centroid "
+                    "(axes averaged and normalised, coefficients averaged) against the interpolated transfer")
+
+
+def _coherent_tolerance() -> float:
+    from . import ldprt_coherent
+
+    return ldprt_coherent.TOLERANCE
 
 
 def zh_scales(order: int) -> np.ndarray:
@@ -145,7 +174,7 @@ def _grams(s, order):
     ``Y_l(s_i)·Y_l(s_j) = (2l+1)/4π P_l(s_i·s_j)`` (one dot-product matrix for all bands)."""
     x = np.clip(s @ s.transpose(0, 2, 1), -1.0, 1.0)
     K = s.shape[1]
-    ridge = _RIDGE * np.eye(K)  # relative to the diagonal (2l+1)/4π
+    ridge = (_RIDGE if K == 1 else ENERGY_PENALTY) * np.eye(K)  # relative to the diagonal (2l+1)/4π
     out = []
     p_prev, p = np.ones_like(x), x
     for l in range(order):
@@ -222,20 +251,43 @@ def _sq_error(resid):
     return np.einsum("vij,vij->v", resid, resid)
 
 
-def _refine(s, t, order, iterations):
-    """Joint LM refinement of all axes (V, K, 3) for transfer t (V, n², 3)."""
+def _refine(s, t, order, iterations, target=None, mu=None, stop=None):
+    """Joint LM refinement of all axes (V, K, 3) for transfer t (V, n², 3).
+
+    With ``target`` (V, K, 3) unit axes and ``mu`` (V, K) weights, the objective gains the
+    smoothness term ``Σ_k mu_k ‖s_k − target_k‖²`` (the coherence pass: its Gauss–Newton
+    Hessian in the tangent-plane angles is ``mu_k I``). Returns the axes, ``G`` and the
+    squared data error (without the smoothness term). ``stop``: a callable polled once per
+    iteration; true ends the fit with :class:`Stopped`.
+    """
     V, K, _ = s.shape
     Y = _basis(s, order)
     G, resid, inv = _solve(Y, t, order, s)
     err = _sq_error(resid)
+
+    def penalty(ax, rows):
+        if target is None:
+            return 0.0
+        d = ax - target[rows]
+        return (mu[rows] * np.einsum("vki,vki->vk", d, d)).sum(axis=1)
+
+    every = np.arange(V)
+    obj = err + penalty(s, every)
     lam = np.full(V, _LM_START)
     active = np.ones(V, dtype=bool)
     for _ in range(iterations):
-        idx = np.flatnonzero(active & (err > 0))
+        if stop is not None and stop():
+            raise Stopped()
+        idx = np.flatnonzero(active & (obj > 0))
         if len(idx) == 0:
             break
         JtJ, g, t1, t2 = _normal_equations(s[idx], Y[idx], G[idx], [None] + [a[idx] for a in inv[1:]],
                                            resid[idx], order)
+        if target is not None:
+            d = s[idx] - target[idx]
+            m = mu[idx]
+            g += np.stack([m * np.einsum("vki,vki->vk", d, t1), m * np.einsum("vki,vki->vk", d, t2)], 2).reshape(len(idx), -1)
+            JtJ += np.repeat(m, 2, axis=1)[:, :, None] * np.eye(2 * K)
         diag = np.einsum("vii->vi", JtJ)
         M = JtJ + (lam[idx, None] * (diag + 1e-12))[:, :, None] * np.eye(2 * K)
         delta = -np.linalg.solve(M, g[:, :, None])[:, :, 0]  # (n, 2K)
@@ -245,11 +297,12 @@ def _refine(s, t, order, iterations):
         Y_new = _basis(s_new, order)
         G_new, resid_new, inv_new = _solve(Y_new, t[idx], order, s_new)
         err_new = _sq_error(resid_new)
-        better = err_new < err[idx]
-        settled = better & (err[idx] - err_new <= _CONVERGED * err[idx])
+        obj_new = err_new + penalty(s_new, idx)
+        better = obj_new < obj[idx]
+        settled = better & (obj[idx] - obj_new <= _CONVERGED * obj[idx])
         acc = idx[better]
-        s[acc], Y[acc], G[acc], resid[acc], err[acc] = s_new[better], Y_new[better], G_new[better], \
-            resid_new[better], err_new[better]
+        s[acc], Y[acc], G[acc], resid[acc], err[acc], obj[acc] = s_new[better], Y_new[better], G_new[better], \
+            resid_new[better], err_new[better], obj_new[better]
         for a, a_new in zip(inv[1:], inv_new[1:]):
             a[acc] = a_new[better]
         lam[acc] *= _LM_DOWN
@@ -257,6 +310,10 @@ def _refine(s, t, order, iterations):
         # converged: an accepted step that changed nothing measurable, or damping gone huge
         active[idx[settled | (lam[idx] > 1e8)]] = False
     return s, G, err
+
+
+class Stopped(Exception):
+    """A fit ended early by its ``stop`` callable (the job was cancelled)."""
 
 
 def _linear_axis(t, fallback):
@@ -303,21 +360,26 @@ _STARTS = np.array([[0, 1, _PHI], [0, -1, _PHI], [1, _PHI, 0], [-1, _PHI, 0], [_
                    dtype=np.float64) / math.sqrt(1.0 + _PHI * _PHI)
 
 
-def _best_new_axis(s, resid, t, order):
+def _best_new_axis(s, resid, t, order, fallback=None):
     """Axes (V, K+1, 3): the current ones plus the start for a new lobe that gives the lowest
-    least-squares error among the residual's linear and band-2 axes and fixed directions."""
-    V = len(t)
-    cands = [_linear_axis(resid, s[:, 0])]
+    least-squares error among the residual's linear and band-2 axes and the global search's
+    best directions (:func:`_search_axes`)."""
+    fb = s[:, 0] if fallback is None else fallback
+    cands = [_linear_axis(resid, fb)]
     if order >= 3:
-        cands.append(_band2_axis(resid, s[:, 0]))
-    cands.extend(np.broadcast_to(d, (V, 3)) for d in _STARTS)
-    best, best_err = None, np.full(V, np.inf)
+        cands.append(_band2_axis(resid, fb))
+    found = _search_axes(resid, order, SEARCH_TOP)
+    cands.extend(found[:, j] for j in range(found.shape[1]))
+    best, best_err = None, None
     for c in cands:
         trial = np.concatenate([s, c[:, None, :]], axis=1)
         _, r, _ = _solve(_basis(trial, order), t, order, trial)
         e = _sq_error(r)
+        if best is None:
+            best, best_err = trial, e
+            continue
         better = e < best_err
-        best = trial if best is None else np.where(better[:, None, None], trial, best)
+        best = np.where(better[:, None, None], trial, best)
         best_err = np.where(better, e, best_err)
     return best
 
@@ -335,20 +397,74 @@ def _canonical_sign(s, G, normals):
     return s, G
 
 
-def _fit_block(t, order, lobes, iterations, fallback):
+def _hemisphere(n):
+    """``n`` near-uniform unit directions on the upper hemisphere (a Fibonacci spiral): the
+    global search's candidates (a lobe and its antipode are the same lobe)."""
+    i = np.arange(n) + 0.5
+    z = i / n
+    r = np.sqrt(1.0 - z * z)
+    phi = i * math.pi * (3.0 - math.sqrt(5.0))
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], 1)
+
+
+# Global search for each added lobe: the matching-pursuit score of every candidate direction
+# d on the current residual r, Σ_l (4π/(2l+1)) Σ_c (Y_l(d)·r_lc)² (the error decrease of the
+# new lobe alone, the other lobes' coefficients held), then the SEARCH_TOP best candidates
+# (and the residual's linear / band-2 axes) by the exact joint least-squares error. The score
+# is a quadratic form in Y_l(d): Σ_l Y_l(d)ᵀ (Σ_c r_lc r_lcᵀ) Y_l(d), so one matrix product
+# (V, pairs) @ (pairs, D) over the upper-triangle pairs (i ≤ j) of every band scores all
+# directions of all vertices (no (D, V, 3) temporaries).
+SEARCH_DIRS = 256
+SEARCH_TOP = 3
+_SEARCH_BLOCK = 4096  # vertices per score block (bounds the (vertices, dirs) score matrix)
+_SEARCH = _hemisphere(SEARCH_DIRS)
+_SEARCH_FORMS: dict = {}
+
+
+def _search_form(order):
+    """(pairs, D) float32 weights ``w_ij Y_i(d) Y_j(d)`` and the pair indices (i, j) of bands 1..n−1."""
+    if order not in _SEARCH_FORMS:
+        Yd = sh.eval_basis(_SEARCH, order)  # (D, n²)
+        ii, jj, w = [], [], []
+        for l in range(1, order):
+            idx = np.arange(l * l, (l + 1) * (l + 1))
+            i, j = np.triu_indices(len(idx))
+            ii.append(idx[i])
+            jj.append(idx[j])
+            w.append(np.where(i == j, 1.0, 2.0) * 4.0 * math.pi / (2 * l + 1))
+        ii, jj, w = np.concatenate(ii), np.concatenate(jj), np.concatenate(w)
+        _SEARCH_FORMS[order] = (np.ascontiguousarray((w[:, None] * Yd[:, ii].T * Yd[:, jj].T).astype(np.float32)), ii, jj)
+    return _SEARCH_FORMS[order]
+
+
+def _search_axes(resid, order, top):
+    """The ``top`` best candidate directions (V, top, 3) for a new lobe on residual (V, n², 3)."""
+    V = len(resid)
+    form, ii, jj = _search_form(order)
+    out = np.empty((V, top), np.int64)
+    for a in range(0, V, _SEARCH_BLOCK):
+        b = min(V, a + _SEARCH_BLOCK)
+        r = resid[a:b]
+        M = np.einsum("vic,vic->vi", r[:, ii, :], r[:, jj, :]).astype(np.float32)  # (V, pairs)
+        score = M @ form  # (V, D)
+        out[a:b] = np.argpartition(score, len(_SEARCH) - top, axis=1)[:, -top:]
+    return _SEARCH[out]
+
+
+def _fit_block(t, order, lobes, iterations, fallback, stop=None, raw=False):
     V = len(t)
     norm2 = np.einsum("vij,vij->v", t, t)
-    s = _linear_axis(t, fallback)[:, None, :]
+    s = _best_new_axis(np.zeros((V, 0, 3)), t, t, order, fallback)
     # One lobe converges in a few steps from the optimal linear direction (measured on the
     # bunny at order 4: 3 steps reach the 12-step error to 1e-6); the same count in every fit,
     # so the K-lobe fit still contains the 1-lobe fit exactly.
-    best_s, G, err = _refine(s.copy(), t, order, min(iterations, SINGLE_LOBE_ITERATIONS))
+    best_s, G, err = _refine(s.copy(), t, order, min(iterations, SINGLE_LOBE_ITERATIONS), stop=stop)
     for k in range(2, lobes + 1):
         _, resid, _ = _solve(_basis(best_s, order), t, order, best_s)
         s_init = _best_new_axis(best_s, resid, t, order)
         # Every lobe count gets the same refinement, so the K−1 stage inside a K-lobe fit is
         # the (K−1)-lobe fit itself and the error never increases with K across fits.
-        s_k, G_k, err_k = _refine(s_init, t, order, iterations)
+        s_k, G_k, err_k = _refine(s_init, t, order, iterations, stop=stop)
         worse = err_k > err
         # never worse than K−1 lobes: keep that fit plus a zero lobe (on the first axis)
         keep_s = np.concatenate([best_s, best_s[:, :1]], axis=1)
@@ -357,33 +473,83 @@ def _fit_block(t, order, lobes, iterations, fallback):
         G = np.where(worse[:, None, None, None], keep_G, G_k)
         err = np.where(worse, err, err_k)
     best_s, G = _canonical_sign(best_s, G, fallback)
-    z = G / zh_scales(order)[None, None, :, None]
-    rel = np.sqrt(np.divide(err, norm2, out=np.zeros(V), where=norm2 > 0))
-    return best_s, z, rel
+    if raw:
+        return best_s, G, err
+    return _finish(best_s, G, err, t, order)
 
 
-def fit(transfer, lobes: int = 1, iterations: int = 6, normals=None):
-    """Fit ``lobes`` ZH lobes per vertex.
-
-    transfer : (V, n², 3) SH transfer (any frame; the axes come out in the same frame).
-    normals : (V, 3) or None, fallback axes where the transfer has no direction (zero rows).
-    Returns ``axes (V, K, 3) float32, zh (V, K, n, 3) float32, error (V,) float32``.
-    """
-    t, order = check_inputs(transfer, lobes)
-    V = len(t)
+def _fallback_axes(normals, V):
     fallback = np.tile([0.0, 0.0, 1.0], (V, 1)) if normals is None else np.asarray(normals, dtype=np.float64)
     if fallback.shape != (V, 3):
         raise ValueError(f"normals must have shape {(V, 3)}, got {fallback.shape}")
     fb_norm = np.linalg.norm(fallback, axis=1, keepdims=True)
-    fallback = np.where(fb_norm > 0, fallback / np.where(fb_norm > 0, fb_norm, 1.0), [0.0, 0.0, 1.0])
-    axes = np.zeros((V, lobes, 3), np.float32)
-    zh = np.zeros((V, lobes, order, 3), np.float32)
-    err = np.zeros(V, np.float32)
+    return np.where(fb_norm > 0, fallback / np.where(fb_norm > 0, fb_norm, 1.0), [0.0, 0.0, 1.0])
+
+
+def _finish(s, G, err2, t, order):
+    """float32 ``axes, zh, error`` from the fit's float64 state."""
+    norm2 = np.einsum("vij,vij->v", t, t)
+    z = G / zh_scales(order)[None, None, :, None]
+    rel = np.sqrt(np.divide(err2, norm2, out=np.zeros(len(t)), where=norm2 > 0))
+    return s.astype(np.float32), z.astype(np.float32), rel.astype(np.float32)
+
+
+def fit(transfer, lobes: int = 1, iterations: int = FIELDS[1].default, normals=None, faces=None, stop=None):
+    """Fit ``lobes`` ZH lobes per vertex.
+
+    transfer : (V, n², 3) SH transfer (any frame; the axes come out in the same frame).
+    normals : (V, 3) or None, fallback axes where the transfer has no direction (zero rows).
+    faces : (F, 3) triangles over the V vertices (texels: :func:`core.ldprt_coherent.grid_faces`),
+    or None: with faces the lobes are made spatially coherent (:mod:`core.ldprt_coherent`:
+    consistent signs and order, warm starts from the neighbours, each vertex within
+    ``TOLERANCE`` of its independent optimum); without, every vertex is fitted on its own.
+    stop : a callable polled between iterations; true raises :class:`Stopped`.
+    Returns ``axes (V, K, 3) float32, zh (V, K, n, 3) float32, error (V,) float32``.
+    """
+    t, order = check_inputs(transfer, lobes)
+    V = len(t)
+    fallback = _fallback_axes(normals, V)
+    graph = _graph(faces, V)
+    s = np.zeros((V, lobes, 3))
+    G = np.zeros((V, lobes, order, 3))
+    err2 = np.zeros(V)
     for a in range(0, V, _CHUNK):
         b = min(V, a + _CHUNK)
-        s_, z_, e_ = _fit_block(t[a:b], order, lobes, int(iterations), fallback[a:b])
-        axes[a:b], zh[a:b], err[a:b] = s_, z_, e_
-    return axes, zh, err
+        s[a:b], G[a:b], err2[a:b] = _fit_block(t[a:b], order, lobes, int(iterations), fallback[a:b], stop, raw=True)
+    if graph is not None:
+        from . import ldprt_coherent
+
+        ldprt_coherent.cohere(graph, t, s, G, err2, order, faces=faces, stop=stop)
+    return _finish(s, G, err2, t, order)
+
+
+def cohere_fitted(transfer, axes, zh, error, faces, stop=None):
+    """Make an existing fit (``axes, zh, error`` as :func:`fit` returns them, e.g. fitted
+    in chunks) spatially coherent over triangles ``faces`` (F, 3) (texels:
+    :func:`core.ldprt_coherent.grid_faces`). Returns ``axes, zh, error`` (float32) and the
+    coherence figure's summary ``{"before": ..., "after": ...}``."""
+    from . import ldprt_coherent
+
+    t = np.asarray(transfer, dtype=np.float64)
+    order = zh.shape[2]
+    s = np.asarray(axes, dtype=np.float64).copy()
+    G = np.asarray(zh, dtype=np.float64) * zh_scales(order)[None, None, :, None]
+    err2 = (np.asarray(error, dtype=np.float64) ** 2) * np.einsum("vij,vij->v", t, t)
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    before = ldprt_coherent.coherence_summary(ldprt_coherent.triangle_coherence(axes, zh, t, f))
+    graph = ldprt_coherent.Graph(ldprt_coherent.edges_from_faces(f, len(t)), len(t))
+    ldprt_coherent.cohere(graph, t, s, G, err2, order, faces=f, stop=stop)
+    out = _finish(s, G, err2, t, order)
+    after = ldprt_coherent.coherence_summary(ldprt_coherent.triangle_coherence(out[0], out[1], t, f))
+    return out[0], out[1], out[2], {"before": before, "after": after}
+
+
+def _graph(faces, V):
+    if faces is None:
+        return None
+    from . import ldprt_coherent
+
+    return ldprt_coherent.Graph(ldprt_coherent.edges_from_faces(faces, V), V)
 
 
 def to_sh(axes, zh) -> np.ndarray:
@@ -453,21 +619,35 @@ class Settings:
         return self
 
 
-# Vertices per job chunk: small enough that two workers share the work evenly, large enough
-# that the per-chunk numpy overhead stays below a few percent.
+# Vertices per job chunk: small enough that two workers share the work evenly and that a
+# cancel is seen soon (the fit also polls it once per iteration), large enough that the
+# per-chunk numpy overhead stays below a few percent. Scaled down for costly fits (order 8
+# with 4 lobes costs ~10x order 4 with 3 per vertex).
 JOB_CHUNK = 4096
+# Work units per vertex of the coherence pass, relative to the fit's 1 (for the progress bar).
+COHERE_COST = 0.4
+ALIGN_SHARE = 0.15  # of COHERE_COST: the traversal; the rest the refits
+COHERE_CHUNK = 2048  # rows per refit chunk of one colour class
+
+
+def job_chunk(order: int, lobes: int) -> int:
+    return max(256, int(JOB_CHUNK * min(1.0, (3 * 16) / float(lobes * order * order))))
 
 
 class FitJob(jobs.ChunkedJob):
     """Fit lobes to every target of a transfer result on the shared job loop.
 
     transfers : {name: (V, n², 3)} (e.g. ``BakeResult.transfers``, or a bake file's arrays);
-    normals : {name: (V, 3)} fallback axes (optional). The result is a
-    :class:`core.result.ProductResult` of kind ``ldprt`` with ``axes``, ``zh``, ``error`` per
-    target (module docstring), in the frame of the input transfer.
+    normals : {name: (V, 3)} fallback axes (optional); faces : {name: (F, 3)} triangles
+    (optional): targets with faces get spatially coherent lobes (:mod:`core.ldprt_coherent`,
+    a second pass over whole meshes). The result is a :class:`core.result.ProductResult` of
+    kind ``ldprt`` with ``axes``, ``zh``, ``error`` per target (module docstring), in the frame
+    of the input transfer; metadata ``coherence`` (per target with faces: the per-triangle
+    coherence figure before and after the pass).
     """
 
-    def __init__(self, transfers: dict, settings: Settings, normals: dict | None = None, source: dict | None = None):
+    def __init__(self, transfers: dict, settings: Settings, normals: dict | None = None, source: dict | None = None,
+                 faces: dict | None = None):
         super().__init__()
         self.settings = settings.validate()
         self.workers = self.settings.workers
@@ -484,34 +664,112 @@ class FitJob(jobs.ChunkedJob):
             raise ValueError(f"all transfers of one fit must have the same order, got {sorted(orders)}")
         self.order = orders.pop()
         self.source = source or {}
+        self.faces = {}
+        for name, f in (faces or {}).items():
+            if name in self.inputs and f is not None and len(f):
+                from . import ldprt_coherent
+
+                f = np.asarray(f, dtype=np.int64)
+                ldprt_coherent.edges_from_faces(f, len(self.inputs[name][0]))  # refuse bad indices up front
+                self.faces[name] = f
         K = self.settings.lobes
-        self.out = {name: {"axes": np.zeros((len(t), K, 3), np.float32),
-                           "zh": np.zeros((len(t), K, self.order, 3), np.float32),
-                           "error": np.zeros(len(t), np.float32)} for name, (t, _) in self.inputs.items()}
+        self.raw = {name: [np.zeros((len(t), K, 3)), np.zeros((len(t), K, self.order, 3)), np.zeros(len(t))]
+                    for name, (t, _) in self.inputs.items()}
+        self.out = {}
+        self.coherence = {}
 
     def total_cost(self) -> float:
-        return float(sum(len(t) for t, _ in self.inputs.values()))
+        return float(sum(len(t) for t, _ in self.inputs.values())
+                     + COHERE_COST * sum(len(self.inputs[n][0]) for n in self.faces))
+
+    def _stop(self):
+        return self.cancelled
 
     def passes(self):
-        items = [(name, a, min(len(t), a + JOB_CHUNK)) for name, (t, _) in self.inputs.items()
-                 for a in range(0, len(t), JOB_CHUNK)]
+        chunk = job_chunk(self.order, self.settings.lobes)
+        items = [(name, a, min(len(t), a + chunk)) for name, (t, _) in self.inputs.items()
+                 for a in range(0, len(t), chunk)]
 
         def work(item):
             name, a, b = item
             t, n = self.inputs[name]
-            return fit(t[a:b], self.settings.lobes, self.settings.iterations, None if n is None else n[a:b])
+            try:
+                return _fit_block(t[a:b], self.order, self.settings.lobes, int(self.settings.iterations),
+                                  _fallback_axes(None if n is None else n[a:b], b - a), self._stop, raw=True)
+            except Stopped:
+                return None
 
         def reduce(item, res):
             name, a, b = item
-            o = self.out[name]
-            o["axes"][a:b], o["zh"][a:b], o["error"][a:b] = res
+            for arr, part in zip(self.raw[name], res):
+                arr[a:b] = part
 
         yield jobs.Pass("fit", items, work, reduce, cost=lambda it: it[2] - it[1])
+        if not self.faces:
+            return
+        from . import ldprt_coherent as lc
+
+        # coherence: the traversal per mesh (cheap, sequential), then each sweep's colour
+        # classes as parallel passes of row chunks (core.ldprt_coherent.Smoother)
+        names = sorted(self.faces)
+        state = {}
+
+        def align(name):
+            t, _ = self.inputs[name]
+            s, G, err2 = self.raw[name]
+            f = self.faces[name]
+            before = lc.coherence_summary(lc.triangle_coherence(*_finish(s, G, err2, t, self.order)[:2], t, f))
+            return lc.Graph(lc.edges_from_faces(f, len(t)), len(t)), before
+
+        def aligned(name, res):
+            t, _ = self.inputs[name]
+            state[name] = (lc.Smoother(res[0], self.faces[name], t, *self.raw[name], self.order), res[1])
+
+        share = COHERE_COST * ALIGN_SHARE
+        yield jobs.Pass("cohere", names, align, aligned, cost=lambda name: share * len(self.inputs[name][0]))
+        per_row = COHERE_COST * (1.0 - ALIGN_SHARE) / lc.SWEEPS
+        for _sweep in range(lc.SWEEPS):
+            flagged = {name: state[name][0].flag() for name in names}
+            for c in range(max(len(state[n][0].classes) for n in names)):
+                items = []
+                for name in names:
+                    sm = state[name][0]
+                    if c >= len(sm.classes):
+                        continue
+                    rows, full = flagged[name][c], len(sm.classes[c])
+                    parts = max(1, -(-len(rows) // COHERE_CHUNK))
+                    for j in range(parts):
+                        items.append((name, rows[j * COHERE_CHUNK:(j + 1) * COHERE_CHUNK], full / parts))
+
+                def refit(item):
+                    name, rows, _ = item
+                    if len(rows) == 0:
+                        return None
+                    try:
+                        return state[name][0].refit(rows, self._stop)
+                    except Stopped:
+                        return None
+
+                def apply(item, res):
+                    if res is not None:
+                        state[item[0]][0].apply(res)
+
+                yield jobs.Pass("cohere", items, refit, apply, cost=lambda it: per_row * it[2])
+        for name in names:
+            t, _ = self.inputs[name]
+            after = lc.coherence_summary(lc.triangle_coherence(*_finish(*self.raw[name], t, self.order)[:2], t,
+                                                               self.faces[name]))
+            self.coherence[name] = {"before": state[name][1], "after": after}
 
     def finish(self, rays: int) -> ProductResult:
+        for name, (t, _) in self.inputs.items():
+            axes, zh, err = _finish(*self.raw[name], t, self.order)
+            self.out[name] = {"axes": axes, "zh": zh, "error": err}
         err = np.concatenate([o["error"] for o in self.out.values()]) if self.out else np.zeros(0)
         meta = metadata(self.order, self.settings.lobes, self.settings.iterations, err, self.source)
         meta["prt_baker_version"] = VERSION
         meta["convention"] = sh.convention()
         meta["timings"] = {k: round(v, 4) for k, v in self.timings.items()}
+        if self.coherence:
+            meta["coherence"] = {"figure": COHERENCE_FIGURE, "tolerance": _coherent_tolerance(), "targets": self.coherence}
         return ProductResult(KIND, DOMAIN, self.out, meta)
