@@ -75,7 +75,9 @@ def probe_dirs(normals: np.ndarray, frames_R: np.ndarray) -> np.ndarray:
     """``(P, 3, 3)`` unit probe directions: ``(−n + t_k)/√2`` for three tangents ``t_k`` 120°
     apart in each point's frame (``frames_R``, whose third column is ``n``)."""
     R = np.asarray(frames_R, dtype=np.float32)
-    t = np.matmul(R[:, :, :2], _TRIPOD_T)                           # (P, 3, 3): columns are t_k
+    # (P, 3, 3), columns t_k; two multiply-adds in a fixed order (a matmul's BLAS rounding
+    # differs between CPUs, and these probes decide where rays start).
+    t = R[:, :, 0:1] * _TRIPOD_T[0][None, None, :] + R[:, :, 1:2] * _TRIPOD_T[1][None, None, :]
     return (t.transpose(0, 2, 1) - np.asarray(normals, dtype=np.float32)[:, None, :]) * np.float32(np.sqrt(0.5))
 
 

@@ -26,6 +26,31 @@ def normal_frames(normals: np.ndarray, twist: np.ndarray):
     return alpha, beta, gamma, euler_zyz_matrix(alpha, beta, gamma)
 
 
+def rotate_directions(frames_R: np.ndarray, local_dirs: np.ndarray) -> np.ndarray:
+    """``(P·S, 3) float32`` directions ``R_p @ l_k`` (point-major) of a shared local set.
+
+    frames_R : (P, 3, 3) float32; local_dirs : (S, 3) float32. Written as three multiply-adds
+    per component in a fixed order (``R[:, i, 0]·x + R[:, i, 1]·y + R[:, i, 2]·z``) rather
+    than one batched ``matmul``: numpy hands that to BLAS, whose kernel (FMA or not) differs
+    between CPUs, so the rays, and through grazing hits the bake, would too. Each step runs
+    along the S axis (long inner loops); measured ~1.5× the matmul, a few % of tracing them.
+    """
+    R = np.asarray(frames_R, dtype=np.float32)
+    lt = np.ascontiguousarray(np.asarray(local_dirs, dtype=np.float32).T)  # (3, S)
+    P, S = R.shape[0], lt.shape[1]
+    out = np.empty((P, S, 3), dtype=np.float32)
+    acc = np.empty((P, S), dtype=np.float32)
+    tmp = np.empty((P, S), dtype=np.float32)
+    for i in range(3):
+        np.multiply(R[:, i, 0:1], lt[0][None], out=acc)
+        np.multiply(R[:, i, 1:2], lt[1][None], out=tmp)
+        acc += tmp
+        np.multiply(R[:, i, 2:3], lt[2][None], out=tmp)
+        acc += tmp
+        out[:, :, i] = acc
+    return out.reshape(-1, 3)
+
+
 def twist_angles(count: int, seed: int) -> np.ndarray:
     """Deterministic per-point twists ``(count,)`` in [0, 2π) for a seed."""
     return np.random.default_rng([seed, 0x7157]).random(count) * (2.0 * np.pi)

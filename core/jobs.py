@@ -8,7 +8,8 @@ passes' results (``passes()`` is a generator). The loop owns everything else:
 
 - the worker pool (threads: Embree and numpy release the GIL; measured 1.6× faster than
   processes here), at most ``workers + 1`` chunks in flight (bounded memory);
-- ordered results, so a bake is deterministic whatever the thread count or chunking;
+- ordered results (with exact or fixed-order sums in the products, docs/conventions.md), so a
+  bake is bit-identical whatever the thread count or chunking;
 - progress (:class:`Progress` after every chunk), cancel (:meth:`ChunkedJob.cancel`, or closing
   the :meth:`ChunkedJob.steps` generator) with nothing kept, timings per pass;
 - BLAS capped at one thread while it runs (:mod:`core.threads`).

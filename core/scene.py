@@ -26,7 +26,7 @@ import threading
 
 import numpy as np
 
-from . import contact, meshprep, tolerances
+from . import contact, frames, meshprep, tolerances
 from .log import Log
 from .raytrace import HAVE_EMBREE, RayEngine
 
@@ -102,9 +102,8 @@ class PreparedScene:
         """
         S = len(local_dirs)
         R32 = frames_R.astype(np.float32)
-        # dirs[p, k] = R_p @ l_k as one batched matmul (float32): (1,S,3) @ (P,3,3)ᵀ.
-        # A broadcast einsum here cost a third of the whole bake.
-        dirs = np.matmul(local_dirs[None], R32.transpose(0, 2, 1)).reshape(-1, 3)
+        # dirs[p, k] = R_p @ l_k in a fixed order (not BLAS: the same rays on every CPU).
+        dirs = frames.rotate_directions(R32, local_dirs)
         org = np.repeat(self.ray_origins(positions_local, normals, eps_local, R32), S, axis=0)
         return org, dirs
 

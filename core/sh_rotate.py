@@ -239,10 +239,41 @@ def rotate_zyz_batch(coeffs: np.ndarray, alpha, beta, gamma) -> np.ndarray:
 
 
 def apply_matrix(D: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """``D @ t[b]`` for every item of ``(B, n²)`` or ``(B, n², C)`` as one BLAS product
-    (a batched einsum here cost seconds per million points)."""
-    if t.ndim == 2:
-        return t @ D.T
-    b, n2 = t.shape[:2]
-    moved = np.moveaxis(t, 1, -1).reshape(-1, n2) @ D.T  # (B·C, n²)
-    return np.moveaxis(moved.reshape((b,) + t.shape[2:] + (n2,)), -1, 1)
+    """``D @ t[b]`` for every item of ``(B, n²)`` or ``(B, n², C)``, in ``t``'s dtype.
+
+    A fixed-order sum, not BLAS: output ``i`` is ``Σ_j D[i, j] t[j]`` added over ascending
+    ``j`` by elementwise multiply-adds, so an item's result never depends on how many items
+    share the call (chunking) nor on the CPU's BLAS kernel (FMA or not), which a ``t @ D.T``
+    did. One multiply-add per input coefficient over the rows it reaches (its band for the
+    block-diagonal SH rotations), run on the transposed layout (long inner loops).
+    """
+    D = np.asarray(D)
+    t = np.asarray(t)
+    n2 = t.shape[1]
+    if D.shape != (n2, n2):
+        raise ValueError(f"matrix of shape {D.shape} cannot act on {n2} coefficients")
+    dt = np.result_type(D.dtype, t.dtype) if t.dtype.kind != "f" else t.dtype
+    Dc = D.astype(dt, copy=False)
+    tt = np.ascontiguousarray(np.moveaxis(t, 1, 0).reshape(n2, -1), dtype=dt)  # (n², B·C)
+    out = np.zeros_like(tt)
+    tmp = np.empty_like(tt)
+    for j, (lo, hi) in enumerate(_column_spans(D)):
+        if lo == hi:
+            continue
+        w = tmp[: hi - lo]
+        np.multiply(Dc[lo:hi, j, None], tt[j][None, :], out=w)
+        out[lo:hi] += w
+    return np.ascontiguousarray(np.moveaxis(out.reshape((n2, t.shape[0]) + t.shape[2:]), 0, 1))
+
+
+def _column_spans(D: np.ndarray):
+    """``(lo, hi)`` per column of ``D``: the row range holding its non-zeros (``lo == hi``
+    for an all-zero column)."""
+    nz = np.asarray(D) != 0
+    n = nz.shape[0]
+    lo = np.argmax(nz, axis=0)
+    hi = n - np.argmax(nz[::-1], axis=0)
+    empty = ~nz.any(axis=0)
+    lo[empty] = 0
+    hi[empty] = 0
+    return zip(lo.tolist(), hi.tolist())

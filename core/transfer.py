@@ -44,7 +44,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import frames, jobs, raytrace, sampling, sh, sh_ops, sh_rotate
+from . import fixedsum, frames, jobs, raytrace, sampling, sh, sh_ops, sh_rotate
 from .jobs import Pass
 from .log import Log
 from .points import SamplePoints, concat_points, vertex_points
@@ -232,16 +232,24 @@ class TransferBake(jobs.ChunkedJob):
         self.order = s.order
         self.n2 = s.order * s.order
         self.local_dirs, self.weights = sampling.hemisphere(s.samples, s.sampling, s.pattern, s.seed)
-        self.wy = (sh.eval_basis(self.local_dirs, s.order) * self.weights[:, None]).astype(np.float32)
+        # [w_k Y_i(ω_k) | w_k] (S, n² + 1) on the exact-sum grid (core.fixedsum): the occluded
+        # sums below are exact, so a point's transfer is the same bits for any chunk, worker
+        # count and BLAS kernel.
+        self._wy_w = fixedsum.exact_table(np.c_[sh.eval_basis(self.local_dirs, s.order) * self.weights[:, None],
+                                                self.weights])
         exact = np.zeros(self.n2)
         for l in range(s.order):  # (A_l / π) Y_l0(ẑ), on m = 0 only
             exact[sh.index(l, 0)] = sh_ops.cosine_lobe_a(l) / np.pi * np.sqrt((2 * l + 1) / (4 * np.pi))
+        self._exact64 = exact
+        self._quad64 = self._wy_w[:, :-1].sum(axis=0)  # exact sums (any order)
+        self._quad_error64 = exact - self._quad64
+        self._weight_sum64 = float(self._wy_w[:, -1].sum())
+        self.wy = self._wy_w[:, :-1].astype(np.float32)
         self.exact = exact.astype(np.float32)
-        self.quad = self.wy.sum(axis=0)
-        self.quad_error = self.exact - self.quad
+        self.quad = self._quad64.astype(np.float32)
+        self.quad_error = self._quad_error64.astype(np.float32)
         self.weights32 = self.weights.astype(np.float32)
-        self._wy_w = np.ascontiguousarray(np.c_[self.wy, self.weights32])  # (S, n² + 1)
-        self.weight_sum = float(self.weights.sum())
+        self.weight_sum = self._weight_sum64
         self.engine = None
         if s.mode != "unshadowed":
             self.engine = self.scene.build_engine(s.backend, self.log)
@@ -304,11 +312,13 @@ class TransferBake(jobs.ChunkedJob):
                 full = np.zeros((vc, S), dtype=bool)
                 full[traced] = occ
                 occ = full
-            # One product gives both Σ_k w_k V̄_k Y_i(ω_k) and Σ_k w_k V̄_k (V̄: occluded).
-            m = occ.astype(np.float32) @ self._wy_w
-            # MC estimate + f_vis · e: exact when fully visible AND when fully occluded.
-            f_vis = 1.0 - m[:, -1] / self.weight_sum
-            local = self.quad - m[:, :-1] + f_vis[:, None] * self.quad_error
+            # One exact product gives both Σ_k w_k V̄_k Y_i(ω_k) and Σ_k w_k V̄_k (V̄: occluded).
+            m = fixedsum.masked_sums(occ, self._wy_w)
+            # MC estimate + f_vis · e = quad − m + (1 − o)·e = (exact − m) − o·e, o = occluded
+            # fraction. Written so both ends are exact: fully visible (m = 0, o = 0) gives
+            # `exact`, fully occluded (m = quad, o = 1) gives e − e = 0, bit for bit.
+            o = m[:, -1] / self._weight_sum64
+            local = ((self._exact64 - m[:, :-1]) - o[:, None] * self._quad_error64).astype(np.float32)
         t = sh_rotate.rotate_zyz_batch(local, alpha, beta, gamma).astype(np.float32)
         t[~valid] = 0.0
         out = t[:, :, None] * self.points.albedo[rows][:, None, :]

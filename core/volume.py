@@ -78,7 +78,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import jobs, sampling, sh, sh_rotate
+from . import fixedsum, frames, jobs, sampling, sh, sh_rotate
 from .jobs import Pass
 from .log import Log
 from .result import ProductResult
@@ -394,11 +394,14 @@ class VolumeBake(jobs.ChunkedJob):
         yi = sh.eval_basis(self.local_dirs, s.order_in)
         self._yo_w = (yo * self.weight).astype(np.float32)  # (S, n_out²)
         # Khatri–Rao table K[k, a·n_in² + b] = w Y_a(ω_k) Y_b(ω_k): escapes @ K is the escape sum.
-        self._kr = (self._yo_w[:, :, None] * yi[:, None, :].astype(np.float32)).reshape(S, -1)
-        self.quad = self._kr.sum(axis=0, dtype=np.float64).reshape(self.no2, self.ni2)
+        # On the exact-sum grid (core.fixedsum): blocked @ K is exact, so a probe's escape term
+        # is the same bits for any chunking and BLAS kernel.
+        self._kr = fixedsum.exact_table(((yo * self.weight)[:, :, None] * yi[:, None, :]).reshape(S, -1))
+        self.quad = self._kr.sum(axis=0).reshape(self.no2, self.ni2)  # exact (any order)
         ident = np.zeros((self.no2, self.ni2))
         m = min(self.no2, self.ni2)
         ident[np.arange(m), np.arange(m)] = 1.0
+        self._ident = ident
         self.quad_error = (ident - self.quad).astype(np.float32)  # I − Σ_k w Y_a Y_b (local)
 
         P = self.grid.count
@@ -527,11 +530,16 @@ class VolumeBake(jobs.ChunkedJob):
         front_n = self._face_units[np.maximum(prim[front_slot], 0)].astype(np.float64)
 
         # Escape term, local frame: one product with the Khatri–Rao table, then the correction.
-        esc = np.ones(Pc * S, dtype=np.float32)
-        esc[hr] = 0.0
-        esc = esc.reshape(Pc, S)
-        f_esc = esc.mean(axis=1)
-        E = (esc @ self._kr).reshape(Pc, self.no2, self.ni2) + f_esc[:, None, None] * self.quad_error
+        # E = Σ_esc w Y_a Y_b + f_esc·(I − quad) = f_esc·I − (Σ_blocked w Y_a Y_b − f_blk·quad):
+        # the blocked sum is exact (core.fixedsum), and both ends come out exact: nothing blocked
+        # gives I, everything blocked 0.
+        blk = np.zeros(Pc * S, dtype=bool)
+        blk[hr] = True
+        blk = blk.reshape(Pc, S)
+        f_blk = np.count_nonzero(blk, axis=1) / S
+        occ_sum = fixedsum.masked_sums(blk, self._kr).reshape(Pc, self.no2, self.ni2)
+        E = ((1.0 - f_blk)[:, None, None] * self._ident
+             - (occ_sum - f_blk[:, None, None] * self.quad)).astype(np.float32)
         # Input side to the world frame: E D_inᵀ = (D_in Eᵀ)ᵀ.
         E = sh_rotate.rotate_zyz_batch(np.ascontiguousarray(E.transpose(0, 2, 1)), self.alpha[rows],
                                        self.beta[rows], self.gamma[rows]).transpose(0, 2, 1)
@@ -605,7 +613,7 @@ class VolumeBake(jobs.ChunkedJob):
         S = self.settings.samples
         R = self._R[rows]
         org = np.repeat(self.engine.to_local(self.points[rows] + self.offset[rows]), S, axis=0)
-        dirs = np.matmul(self._local_dirs32[None], R.transpose(0, 2, 1)).reshape(-1, 3)
+        dirs = frames.rotate_directions(R, self._local_dirs32)  # fixed order: the same rays on any CPU
         return org, dirs
 
     # -- the job ---------------------------------------------------------------------------

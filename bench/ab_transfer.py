@@ -1,0 +1,85 @@
+"""A/B of the transfer bake: this checkout against a baseline checkout, alternating processes.
+
+    .venv/bin/python bench/ab_transfer.py --base /path/to/other/checkout [--rounds 6] [--json OUT]
+
+Each round runs one child process per side (order alternating between rounds), each child
+timing the bakes of ``CASES`` on the Stanford bunny (best of 2 per case). Ratios (new ÷ old
+wall time) are formed within a round, so the box's drift (a shared VM swings ±25 % within
+minutes) moves both sides together; the report gives per-case medians and spreads. Use a
+``git worktree add /tmp/base <ref>`` (or ``git archive <ref> | tar -x -C /tmp/base``) for
+the baseline; it must hold ``core/`` and ``tests/data``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+CASES = {  # name -> BakeSettings keywords
+    "shadowed o4 S256 w1": dict(order=4, samples=256, workers=1),
+    "shadowed o4 S256 w2": dict(order=4, samples=256, workers=2),
+    "interreflected b3 o4 S256 w2": dict(order=4, samples=256, workers=2, mode="interreflected", bounces=3),
+    "shadowed o8 S256 w2": dict(order=8, samples=256, workers=2),
+}
+
+_CHILD = r"""
+import json, sys, time
+sys.path.insert(0, {root!r})
+import numpy as np, trimesh
+from core import transfer
+from core.transfer import BakeSettings, MeshInput
+m = trimesh.load({mesh!r}, process=False, maintain_order=True)
+ms = [MeshInput("mesh", np.asarray(m.vertices), np.asarray(m.faces))]
+cases = json.loads({cases!r})
+out = {{}}
+for name, kw in cases.items():
+    best = float("inf")
+    for _ in range(2):
+        t = time.perf_counter()
+        transfer.bake(ms, BakeSettings(**kw))
+        best = min(best, time.perf_counter() - t)
+    out[name] = best
+print(json.dumps(out))
+"""
+
+
+def child(root: pathlib.Path, mesh: str) -> dict:
+    code = _CHILD.format(root=str(root), mesh=mesh, cases=json.dumps(CASES))
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(root))
+    if p.returncode != 0:
+        raise SystemExit(f"child in {root} failed:\n{p.stderr[-3000:]}")
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--base", required=True, help="baseline checkout (its core/ is imported)")
+    ap.add_argument("--rounds", type=int, default=6)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args()
+    base = pathlib.Path(a.base).resolve()
+    mesh = str(ROOT / "tests" / "data" / "stanford-bunny.obj")
+    rounds = []
+    for r in range(a.rounds):
+        order = [("old", base), ("new", ROOT)] if r % 2 == 0 else [("new", ROOT), ("old", base)]
+        res = {side: child(root, mesh) for side, root in order}
+        rounds.append(res)
+        print(f"round {r + 1}: " + ", ".join(f"{k}: {res['new'][k] / res['old'][k]:.3f}" for k in CASES), flush=True)
+    report = {}
+    for k in CASES:
+        ratio = [rd["new"][k] / rd["old"][k] for rd in rounds]
+        report[k] = {"old_s": float(np.median([rd["old"][k] for rd in rounds])),
+                     "new_s": float(np.median([rd["new"][k] for rd in rounds])),
+                     "ratio_new_over_old": float(np.median(ratio)), "spread": [min(ratio), max(ratio)]}
+    print(json.dumps(report, indent=1))
+    if a.json:
+        pathlib.Path(a.json).write_text(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()
