@@ -23,87 +23,22 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import pathlib
 import sys
-import time
 
 import numpy as np
 
-from . import meshprep, sh
+from . import cli_common, fileio, meshprep, npzio, sh
 from . import settings as settings_mod
+from .cli_common import load_meshes  # noqa: F401  (public: core.cli.load_meshes)
 from .log import Log
 
 
-def _stderr(msg: str):
-    print(msg, file=sys.stderr, flush=True)
-
-
-def load_meshes(path: str) -> list[tuple[str, np.ndarray, np.ndarray]]:
-    """Read OBJ/PLY/glTF/GLB/OFF/STL with trimesh, keeping vertex count and order.
-
-    Returns ``[(name, positions (V,3) float64, faces (F,3) int64), ...]``; a scene file gives
-    one entry per geometry instance with its scene transform applied.
-    """
-    import trimesh
-
-    p = pathlib.Path(path)
-    if not p.is_file():
-        raise ValueError(f"mesh file not found: {path}")
-    # process=False: no merging or reordering; maintain_order keeps OBJ 'v' lines 1:1
-    # (without it trimesh splits vertices by UV and drops unreferenced ones).
-    kw = {"process": False}
-    if p.suffix.lower() == ".obj":
-        kw["maintain_order"] = True
-    try:
-        loaded = trimesh.load(str(p), **kw)
-    except Exception as ex:  # trimesh raises many types for bad files
-        raise ValueError(f"could not read {path}: {ex}") from ex
-    stem = p.stem
-    out = []
-    if isinstance(loaded, trimesh.Scene):
-        for node in loaded.graph.nodes_geometry:
-            T, geom_name = loaded.graph[node]
-            g = loaded.geometry[geom_name]
-            if not hasattr(g, "faces") or len(g.faces) == 0:
-                continue
-            v = trimesh.transform_points(np.asarray(g.vertices, dtype=np.float64), T)
-            out.append((f"{stem}.{node}", v, np.asarray(g.faces, dtype=np.int64)))
-    elif hasattr(loaded, "faces"):
-        out.append((stem, np.asarray(loaded.vertices, dtype=np.float64), np.asarray(loaded.faces, dtype=np.int64)))
-    if not out:
-        raise ValueError(f"{path} contains no triangle mesh")
-    return out
-
-
-def _unique(names):
-    seen = {}
-    res = []
-    for n in names:
-        k = seen.get(n, 0)
-        seen[n] = k + 1
-        res.append(n if k == 0 else f"{n}.{k}")
-    return res
-
-
-def _parse_albedo(text: str):
-    parts = [float(x) for x in text.split(",")]
-    if len(parts) == 1:
-        parts *= 3
-    if len(parts) != 3:
-        raise ValueError(f"--albedo takes R,G,B or one value, got {text!r}")
-    return parts
-
-
-class _ProgressPrinter:
-    def __init__(self, every_s: float = 0.5):
-        self.every = every_s
-        self.last = 0.0
-
-    def __call__(self, p):
-        now = time.perf_counter()
-        if now - self.last >= self.every or p.stage == "done":
-            self.last = now
-            _stderr(f"prt: {100.0 * p.fraction:5.1f}% {p.stage} {p.rays_per_s / 1e6:.2f} Mrays/s")
+# Shared with core/texel_cli.py (and future subcommand modules) through core/cli_common.py;
+# the private aliases keep older callers working.
+_stderr = cli_common.stderr
+_unique = cli_common.unique
+_parse_albedo = cli_common.parse_albedo
+_ProgressPrinter = cli_common.ProgressPrinter
 
 
 def _scene_meshes(args) -> list:
@@ -124,6 +59,7 @@ def _scene_meshes(args) -> list:
 def cmd_bake(args) -> int:
     from . import transfer
 
+    out = npzio.check_output(args.out, inputs=args.meshes + args.blocker)
     all_meshes = _scene_meshes(args)
     meshes = [m for m in all_meshes if m.role == "receiver"]
     names = [m.name for m in meshes]
@@ -136,16 +72,13 @@ def cmd_bake(args) -> int:
     res = job.result
     for lvl, msg in log.messages():
         _stderr(f"prt: {lvl.lower()}: {msg}")
-    arrays = {"meshes": np.array(names), "metadata": np.array(json.dumps(res.metadata))}
+    targets = {}
     for m in meshes:
         p, f = meshprep.validate(m.name, m.positions, m.faces)
-        arrays[f"{m.name}/positions"] = p.astype(np.float32)
-        arrays[f"{m.name}/normals"] = meshprep.vertex_normals(p, f).astype(np.float32)
-        arrays[f"{m.name}/faces"] = f.astype(np.int32)
-        arrays[f"{m.name}/transfer"] = res.transfers[m.name]
-    out = pathlib.Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(out, **arrays) if args.compress else np.savez(out, **arrays)
+        targets[m.name] = {"positions": p.astype(np.float32),
+                           "normals": meshprep.vertex_normals(p, f).astype(np.float32),
+                           "faces": f.astype(np.int32), "transfer": res.transfers[m.name]}
+    out = npzio.write_targets(out, transfer.KIND, targets, res.metadata, compressed=args.compress)
     tm = res.metadata["timings"]
     _stderr(f"prt: baked {len(meshes)} mesh(es), {sum(len(m.positions) for m in meshes)} vertices, "
             f"order {settings.order}, {settings.samples} samples, mode {settings.mode}, {settings.bounces} bounces "
@@ -163,14 +96,17 @@ def _project(image: str, order: int, mapping: str) -> np.ndarray:
 
 
 def cmd_project(args) -> int:
+    out = npzio.check_output(args.json, inputs=[args.image], option="--json", npz=False) if args.json else None
+    sh.check_order(args.order)
     coeffs = _project(args.image, args.order, args.mapping)
     doc = {"image": str(args.image), "mapping": args.mapping, "order": args.order,
            "convention": sh.convention(), "quantity": "radiance",
            "coefficients": [[float(c) for c in row] for row in coeffs]}
     text = json.dumps(doc, indent=1)
-    if args.json:
-        pathlib.Path(args.json).write_text(text)
-        _stderr(f"prt: wrote {len(coeffs)} coefficients to {args.json}")
+    if out is not None:
+        with fileio.atomic_write(out) as fh:
+            fh.write(text)
+        _stderr(f"prt: wrote {len(coeffs)} coefficients to {out}")
     else:
         print(text)
     return 0
@@ -184,54 +120,56 @@ def rotation_z(deg: float) -> np.ndarray:
 def cmd_relight(args) -> int:
     from . import relight, sh_rotate
 
-    data = np.load(args.transfer, allow_pickle=False)
-    meta = json.loads(str(data["metadata"]))
-    order = int(meta["order"])
+    out_path = npzio.check_output(args.out, inputs=[args.transfer, args.env])
+    bf = npzio.read_relightable(args.transfer)
+    order = _file_order(bf)
     light = _project(args.env, order, args.mapping)
     if args.rotate_z:
         light = sh_rotate.rotate(light, rotation_z(args.rotate_z))
-    out = {"meshes": data["meshes"], "light": light.astype(np.float32),
-           "metadata": np.array(json.dumps({"source": str(args.transfer), "env": str(args.env),
-                                             "rotate_z_deg": args.rotate_z, "convention": sh.convention()}))}
-    is_ldprt = meta.get("product") == "ldprt"
-    for name in data["meshes"]:
-        if is_ldprt:
+    targets = {}
+    for name in bf.names:
+        a = bf.arrays[name]
+        if bf.kind == "ldprt":
             from . import ldprt
 
-            out[f"{name}/radiance"] = ldprt.exit_radiance(data[f"{name}/axes"], data[f"{name}/zh"], light)
-        else:
-            out[f"{name}/radiance"] = relight.exit_radiance(data[f"{name}/transfer"], light)
-    np.savez(args.out, **out)
-    _stderr(f"prt: relit {len(data['meshes'])} mesh(es) -> {args.out}")
+            rad = ldprt.exit_radiance(a["axes"], a["zh"], light)
+        else:  # per vertex (V, n², 3) or per texel (H, W, n², 3)
+            t = a["transfer"]
+            rad = relight.exit_radiance(t.reshape((-1,) + t.shape[-2:]), light).reshape(t.shape[:-2] + (3,))
+        targets[name] = {"radiance": rad}
+    meta = {"source": str(args.transfer), "source_product": bf.kind, "env": str(args.env),
+            "rotate_z_deg": args.rotate_z, "convention": sh.convention(), "order": order}
+    written = npzio.write_targets(out_path, "radiance", targets, meta, extra={"light": light.astype(np.float32)})
+    _stderr(f"prt: relit {len(bf.names)} mesh(es) -> {written}")
     return 0
+
+
+def _file_order(bf) -> int:
+    """The SH order of a bake file, from its metadata (checked against its arrays on reading)."""
+    order = bf.metadata.get("order")
+    if not isinstance(order, int) or not 1 <= order <= sh.MAX_ORDER:
+        raise ValueError(f"{bf.path}: its metadata gives no valid SH order ({order!r}); bake it again")
+    return order
 
 
 def cmd_ldprt(args) -> int:
     from . import jobs, ldprt
 
-    data = np.load(args.transfer, allow_pickle=False)
-    if "metadata" not in data or "meshes" not in data:
-        raise ValueError(f"{args.transfer} is not a PRT Baker bake file (no 'meshes'/'metadata')")
-    meta = json.loads(str(data["metadata"]))
-    if meta.get("product", "sh_transfer") != "sh_transfer":
-        raise ValueError(f"{args.transfer} holds {meta.get('product')!r}, not transfer: fit LDPRT to a transfer bake")
-    names = [str(n) for n in data["meshes"]]
-    transfers = {n: data[f"{n}/transfer"] for n in names}
-    normals = {n: data[f"{n}/normals"] for n in names if f"{n}/normals" in data}
+    out_path = npzio.check_output(args.out, inputs=[args.transfer])
+    bf = npzio.read_targets(args.transfer, ("sh_transfer",),
+                            "a per-vertex transfer bake ('core.cli bake'): LDPRT is fitted to one")
+    names = bf.names
+    transfers = {n: bf.arrays[n]["transfer"] for n in names}
+    normals = {n: bf.arrays[n]["normals"] for n in names if "normals" in bf.arrays[n]}
     job = ldprt.FitJob(transfers, ldprt.Settings(**settings_mod.from_namespace(args, ldprt.FIELDS),
                                                  workers=args.workers),
-                       normals=normals, source=meta)
+                       normals=normals, source=bf.metadata)
     res = jobs.run(job, _ProgressPrinter())
-    out = {"meshes": data["meshes"], "metadata": np.array(json.dumps(res.metadata))}
+    targets = {}
     for n in names:
-        for key in ("positions", "normals", "faces"):
-            if f"{n}/{key}" in data:
-                out[f"{n}/{key}"] = data[f"{n}/{key}"]
-        for key, arr in res.arrays[n].items():
-            out[f"{n}/{key}"] = arr
-    path = pathlib.Path(args.out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(path, **out)
+        keep = {k: bf.arrays[n][k] for k in ("positions", "normals", "faces") if k in bf.arrays[n]}
+        targets[n] = {**keep, **res.arrays[n]}
+    path = npzio.write_targets(out_path, ldprt.KIND, targets, res.metadata)
     e = res.metadata["error_summary"]
     _stderr(f"prt: fitted {res.metadata['lobes']} lobe(s) at order {res.metadata['order']} to "
             f"{sum(len(res.arrays[n]['error']) for n in names)} vertices; relative L2 error mean {e['mean']:.4f}, "
@@ -240,24 +178,10 @@ def cmd_ldprt(args) -> int:
 
 
 # -- probe volumes (core/volume.py, core/volume_ops.py) -----------------------------------
-# Options whose values may start with "-" (negative coordinates): argparse would take
-# "--bounds -3,-3,0,3,3,2.5" for an unknown option, so such pairs are joined into
-# "--bounds=-3,..." before parsing.
-_NEGATIVE_VALUE_OPTIONS = ("--bounds", "--at")
-
-
-def _join_negative_values(argv: list[str]) -> list[str]:
-    out, i = [], 0
-    while i < len(argv):
-        a = argv[i]
-        if a in _NEGATIVE_VALUE_OPTIONS and i + 1 < len(argv) and argv[i + 1][:1] == "-" \
-                and argv[i + 1][1:2] in "0123456789.":
-            out.append(f"{a}={argv[i + 1]}")
-            i += 2
-            continue
-        out.append(a)
-        i += 1
-    return out
+# Values that start with "-" (negative coordinates, angles): argparse would take
+# "--bounds -3,-3,0,3,3,2.5" for an unknown option, so "--opt -3,..." is joined into
+# "--opt=-3,..." before parsing, for every long option (core/cli_common.py).
+_join_negative_values = cli_common.join_negative_values
 
 
 def _numbers(count: int, what: str, kind=float):
@@ -282,9 +206,15 @@ def _numbers(count: int, what: str, kind=float):
 def cmd_volume(args) -> int:
     from . import volume, volume_ops
 
-    meshes = _scene_meshes(args)
+    out = npzio.check_output(args.out, inputs=args.meshes + args.blocker)
     settings = volume.VolumeSettings(bounds=args.bounds, resolution=args.resolution,
-                                     **settings_mod.from_namespace(args, volume.FIELDS))
+                                     **settings_mod.from_namespace(args, volume.FIELDS)).validate()
+    if args.pca is not None:  # refused now, not after the bake
+        probes = int(np.prod(settings.resolution))
+        if args.pca < 1 or args.pca > probes:
+            raise ValueError(f"--pca {args.pca}: the number of PCA components must be 1..{probes} "
+                             f"(the volume has {probes} probes)")
+    meshes = _scene_meshes(args)
     log = Log()
     job = volume.VolumeBake(meshes, settings, log, name=args.name)
     printer = _ProgressPrinter()
@@ -294,15 +224,15 @@ def cmd_volume(args) -> int:
     for lvl, msg in log.messages():
         _stderr(f"prt: {lvl.lower()}: {msg}")
     vol = volume_ops.Volume.from_result(res, scene=None if args.no_scene else job.scene)
-    meta = vol.save(args.out, pca_components=args.pca, compressed=args.compress)
+    meta = vol.save(out, pca_components=args.pca, compressed=args.compress)
     m, tm = res.metadata, res.metadata["timings"]
     pca = meta.get("pca")
     _stderr(f"prt: baked {m['probes']} probes ({'x'.join(map(str, m['resolution']))}), {m['order']}->"
             f"{m['order_in']} matrices ({m['order'] ** 2}x{m['order_in'] ** 2}x3), {m['samples']} rays each, "
             f"{m['bounces']} bounce(s); {m['probes_invalid']} invalid, {m['probes_offset']} moved"
             + (f"; PCA {pca['components']} components, relative error {pca['rel_error']:.4f}" if pca else "")
-            + f" in {tm['total_s']:.2f} s -> {args.out}")
-    print(json.dumps({"out": str(args.out), "probes": m["probes"], "invalid": m["probes_invalid"],
+            + f" in {tm['total_s']:.2f} s -> {out}")
+    print(json.dumps({"out": str(out), "probes": m["probes"], "invalid": m["probes_invalid"],
                       "offset": m["probes_offset"], "pca": pca, "timings": tm}))
     return 0
 
@@ -310,6 +240,8 @@ def cmd_volume(args) -> int:
 def cmd_probe(args) -> int:
     from . import sh_rotate, volume_ops
 
+    out = npzio.check_output(args.json, inputs=[args.volume, args.env], option="--json", npz=False) \
+        if args.json else None
     vol = volume_ops.Volume.load(args.volume)
     volume_ops.check_convention(vol.metadata)
     light = _project(args.env, vol.order_in, args.mapping)
@@ -323,11 +255,11 @@ def cmd_probe(args) -> int:
     doc = {"probes": [{"at": [float(x) for x in p], "coefficients": [[float(c) for c in row] for row in co],
                        "valid": bool(v)} for p, co, v in zip(pts, smp.coefficients, smp.valid)]}
     text = json.dumps(doc, indent=1)
-    if args.json:
-        out = pathlib.Path(args.json)
+    if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text)
-        _stderr(f"prt: wrote {len(pts)} probe lookup(s), {vol.order ** 2} coefficients each, to {args.json}")
+        with fileio.atomic_write(out) as fh:
+            fh.write(text)
+        _stderr(f"prt: wrote {len(pts)} probe lookup(s), {vol.order ** 2} coefficients each, to {out}")
     else:
         print(text)
     return 0
@@ -357,7 +289,7 @@ def _add_volume_parsers(sub):
     q.add_argument("volume", metavar="V.npz")
     q.add_argument("--env", required=True, help="environment image (projected at the volume's lighting order)")
     q.add_argument("--mapping", choices=("equirect", "angular", "cross"), default="equirect")
-    q.add_argument("--rotate-z", type=float, default=0.0, help="turn the environment about +Z (degrees)")
+    q.add_argument("--rotate-z", type=cli_common.finite_float("--rotate-z"), default=0.0, help="turn the environment about +Z (degrees)")
     q.add_argument("--at", action="append", required=True, type=_numbers(3, "--at"), metavar="X,Y,Z",
                    help="a query point (world); repeatable")
     q.add_argument("--no-visibility", action="store_true",
@@ -366,7 +298,7 @@ def _add_volume_parsers(sub):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m core.cli", description="PRT Baker core tools")
+    ap = cli_common.Parser(prog="python -m core.cli", description="PRT Baker core tools")
     sub = ap.add_subparsers(dest="cmd", required=True)
     b = sub.add_parser("bake", help="bake per-vertex SH transfer for meshes (jointly)")
     b.add_argument("meshes", nargs="+", metavar="MESH")
@@ -396,7 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("transfer", metavar="T.npz")
     r.add_argument("--env", required=True)
     r.add_argument("--mapping", choices=("equirect", "angular", "cross"), default="equirect")
-    r.add_argument("--rotate-z", type=float, default=0.0, help="turn the environment about +Z (degrees)")
+    r.add_argument("--rotate-z", type=cli_common.finite_float("--rotate-z"), default=0.0, help="turn the environment about +Z (degrees)")
     r.add_argument("--out", required=True)
     _add_volume_parsers(sub)
     from . import texel_cli
@@ -406,18 +338,23 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    ap = build_parser()
-    args = ap.parse_args(_join_negative_values(sys.argv[1:] if argv is None else list(argv)))
-    try:
-        if args.cmd == "texel":
-            from . import texel_cli
+    with cli_common.SignalGuard():
+        try:
+            ap = build_parser()
+            args = ap.parse_args(_join_negative_values(sys.argv[1:] if argv is None else list(argv)))
+            if args.cmd == "texel":
+                from . import texel_cli
 
-            return texel_cli.cmd_texel(args)
-        return {"bake": cmd_bake, "project": cmd_project, "relight": cmd_relight, "ldprt": cmd_ldprt,
-                "volume": cmd_volume, "probe": cmd_probe}[args.cmd](args)
-    except (ValueError, OSError) as ex:
-        _stderr(f"prt: error: {ex}")
-        return 2
+                return texel_cli.cmd_texel(args)
+            return {"bake": cmd_bake, "project": cmd_project, "relight": cmd_relight, "ldprt": cmd_ldprt,
+                    "volume": cmd_volume, "probe": cmd_probe}[args.cmd](args)
+        except cli_common.Interrupted as ex:
+            _stderr("prt: interrupted; no output written (a previous output file is kept)"
+                    if ex.exit_code == cli_common.EXIT_INTERRUPTED else "prt: terminated; no output written")
+            return ex.exit_code
+        except (ValueError, OSError) as ex:
+            _stderr(f"prt: error: {ex}")
+            return cli_common.EXIT_BAD_INPUT
 
 
 if __name__ == "__main__":

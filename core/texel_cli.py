@@ -28,7 +28,7 @@ from .log import Log
 def load_uv_meshes(path: str) -> list[tuple]:
     """``[(name, positions (V,3) f64, faces (F,3) i64, uv (F,3,2) f64 or None), ...]``.
 
-    Positions and faces exactly as :func:`core.cli.load_meshes` reads them (for OBJ: one vertex
+    Positions and faces exactly as :func:`core.cli_common.load_meshes` reads them (for OBJ: one vertex
     per ``v`` line, file order). UVs per face corner from a second read without
     ``maintain_order`` (trimesh then splits vertices at UV seams and keeps every corner's UV),
     checked to describe the same triangles corner by corner; the meshes of a scene file are
@@ -37,7 +37,7 @@ def load_uv_meshes(path: str) -> list[tuple]:
     """
     import trimesh
 
-    from .cli import load_meshes
+    from .cli_common import load_meshes
 
     p = pathlib.Path(path)
     base = load_meshes(path)
@@ -94,7 +94,8 @@ def add_parser(sub):
 
 def cmd_texel(args) -> int:
     from . import texel, texel_exr, transfer
-    from .cli import _ProgressPrinter, _parse_albedo, _stderr, _unique
+    from .cli_common import ProgressPrinter as _ProgressPrinter, parse_albedo as _parse_albedo, \
+        stderr as _stderr, unique as _unique
 
     albedo = _parse_albedo(args.albedo)
     out = pathlib.Path(args.out)
@@ -162,7 +163,7 @@ def cmd_texel(args) -> int:
 
 
 def _load_plain(path):
-    from .cli import load_meshes
+    from .cli_common import load_meshes
 
     return load_meshes(path)
 

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import pathlib
 
 import numpy as np
 
@@ -379,31 +378,38 @@ class Volume:
             arrays["scene_positions"] = np.asarray(self.scene[0], dtype=np.float32)
             arrays["scene_faces"] = np.asarray(self.scene[1], dtype=np.int32)
         arrays["metadata"] = np.array(json.dumps(meta))
-        path = pathlib.Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        (np.savez_compressed if compressed else np.savez)(path, **arrays)
+        from . import npzio
+
+        npzio.write_npz(path, arrays, compressed)  # atomic: a failed write keeps the old file
         return meta
 
     @classmethod
     def load(cls, path) -> "Volume":
         """Read an npz written by :meth:`save` (``ValueError`` for anything else)."""
-        p = pathlib.Path(path)
-        if not p.is_file():
-            raise ValueError(f"volume file not found: {path}")
-        try:
-            d = np.load(p, allow_pickle=False)
-            meta = json.loads(str(d["metadata"]))
-        except Exception as ex:  # not an npz, or no metadata
-            raise ValueError(f"{path} is not a volume written by 'core.cli volume': {ex}") from None
+        from . import npzio
+
+        expected = npzio.DESCRIPTION["volume_sh"]
+        d = npzio.read_npz(path, expected)
+        meta = npzio._metadata(d, path, expected)
         if meta.get("product") != "volume_sh":
-            raise ValueError(f"{path} holds a {meta.get('product')!r} bake, not a probe volume (volume_sh)")
+            raise ValueError(f"{path}: holds {npzio.DESCRIPTION.get(meta.get('product'), repr(meta.get('product')))}; "
+                             f"expected {expected}")
+        need = ["validity", "valid", "offset"] + (["pca_mean", "pca_basis", "pca_weights"] if "pca_basis" in d
+                                                  else ["matrix"])
+        missing = [k for k in need if k not in d]
+        if missing:
+            raise ValueError(f"{path}: lacks the array(s) {', '.join(missing)}; expected {expected}")
+        for k in ("matrix", "pca_basis", "pca_weights", "pca_mean"):
+            if k in d and (d[k].dtype.kind != "f" or not np.all(np.isfinite(d[k]))):
+                raise ValueError(f"{path}: '{k}' holds NaN, infinite or non-float values: the file is damaged; "
+                                 "bake it again")
         pca = None
-        if "pca_basis" in d.files:
+        if "pca_basis" in d:
             pc = meta.get("pca", {})
             pca = PCA(d["pca_mean"], d["pca_basis"], d["pca_weights"], pc.get("rel_error", float("nan")),
                       pc.get("max_probe_error", float("nan")), pc.get("energy", float("nan")))
-        matrix = d["matrix"] if "matrix" in d.files else None
-        scene = (d["scene_positions"], d["scene_faces"]) if "scene_positions" in d.files else None
+        matrix = d["matrix"] if "matrix" in d else None
+        scene = (d["scene_positions"], d["scene_faces"]) if "scene_positions" in d else None
         return cls(meta, matrix, d["validity"], d["valid"], d["offset"], pca=pca, scene=scene)
 
 

@@ -412,7 +412,7 @@ def test_relight_pca_and_files(tmp_path):
     pb = volume_ops.Volume.load(tmp_path / "p.npz")
     assert pb.matrix is None and pb.pca.components == 4 and meta["pca"]["rel_error"] == pytest.approx(errs[1])
     assert np.allclose(pb.relight(L), volume_ops.compress(M, 4).relight(L), atol=1e-5)
-    with pytest.raises(ValueError, match="not a volume"):
+    with pytest.raises(ValueError, match="not an npz file; expected a probe volume"):
         (tmp_path / "x.npz").write_bytes(b"junk")
         volume_ops.Volume.load(tmp_path / "x.npz")
 
@@ -551,12 +551,14 @@ def test_cli_needs_a_mesh(capsys):
     assert ex.value.code == 2 and "MESH" in capsys.readouterr().err
 
 
-def test_negative_values_are_joined_only_for_their_options():
+def test_negative_values_are_joined_to_their_options():
     j = cli._join_negative_values
     assert j(["volume", "a.obj", "--bounds", "-3,-3,0,3,3,2.5"]) == ["volume", "a.obj", "--bounds=-3,-3,0,3,3,2.5"]
     assert j(["probe", "v.npz", "--at", "-.5,1,2", "--at", "1,2,3"]) == ["probe", "v.npz", "--at=-.5,1,2", "--at", "1,2,3"]
     assert j(["--bounds", "--out"]) == ["--bounds", "--out"]  # a real option stays an option
-    assert j(["relight", "t.npz", "--rotate-z", "-30"]) == ["relight", "t.npz", "--rotate-z", "-30"]
+    assert j(["relight", "t.npz", "--rotate-z", "-1e3"]) == ["relight", "t.npz", "--rotate-z=-1e3"]
+    assert j(["volume", "a.obj", "--resolution", "-3,3,3"]) == ["volume", "a.obj", "--resolution=-3,3,3"]
+    assert j(["bake", "a.obj", "-o", "-3"]) == ["bake", "a.obj", "-o", "-3"]  # short options: argparse's rule
 
 
 def test_cli_subprocess_round_trip(scene_files, tmp_path):
