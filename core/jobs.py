@@ -26,7 +26,7 @@ import os
 import time
 from typing import Any, Callable, Iterator, NamedTuple, Sequence
 
-from . import threads
+from . import memory, threads
 
 
 class Progress(NamedTuple):
@@ -85,6 +85,22 @@ class ChunkedJob(abc.ABC):
     def finish(self, rays: int):
         """Build and return the product's result once every pass has run."""
 
+    # -- memory (estimate before allocating, core/memory.py) ----------------------------
+    def estimate_bytes(self) -> int | None:
+        """Bytes of the arrays this job will hold at its peak (``None``: not estimated).
+        Checked against the machine before any pass (:meth:`check_memory`); products whose
+        constructors already allocate call :meth:`check_memory` there first."""
+        return None
+
+    def memory_request(self) -> tuple[str, str]:
+        """``(what, hint)`` for the refusal message: what is being baked and what to lower."""
+        return type(self).__name__, "lower the resolution, order or samples"
+
+    def check_memory(self):
+        """:class:`core.memory.MemoryRefused` (a ``ValueError``) when the estimate does not fit."""
+        what, hint = self.memory_request()
+        memory.check(self.estimate_bytes(), what, hint)
+
     # -- driving -------------------------------------------------------------------------
     def cancel(self):
         """Stop at the next chunk boundary; :attr:`result` stays ``None``."""
@@ -101,6 +117,7 @@ class ChunkedJob(abc.ABC):
             yield from self._loop()
 
     def _loop(self) -> Iterator[Progress]:
+        self.check_memory()  # before any work: the same refusal for every driver
         workers = self.workers or cpu_count()
         total = max(float(self.total_cost()), 1e-12)
         pool = cf.ThreadPoolExecutor(max_workers=workers) if workers > 1 else None

@@ -309,6 +309,8 @@ class TexelBake(jobs.ChunkedJob):
         self.diagonal = diag
         W, H = self.texel.size
         self.prepared: list[_Prepared] = []
+        self._n_targets = len(targets)
+        self.check_memory()  # the images alone, before rasterising (which is slow at 8192²)
         extra = {}
         self.keys = {}
         for k, t in enumerate(targets):
@@ -321,6 +323,7 @@ class TexelBake(jobs.ChunkedJob):
             extra[key] = pts
         inner_log = _Buffer()
         self.inner = transfer.TransferBake(scene, self.settings, inner_log, extra_points=extra)
+        self.check_memory()  # images + the per-sample transfer, before tracing
         for lvl, msg in inner_log.messages():
             if self._silent_receiver is not None and msg.startswith(f"mesh {self._silent_receiver!r}: ") \
                     and "have no normal" in msg:
@@ -328,6 +331,25 @@ class TexelBake(jobs.ChunkedJob):
             getattr(self.log, lvl.lower())(msg)
         self._out = {}
         self.timings["texel_prepare_s"] = time.perf_counter() - t0 - self.inner.timings.get("prepare_s", 0.0)
+
+    # -- memory ------------------------------------------------------------------------------
+    def estimate_bytes(self) -> int:
+        """Peak bytes (core/memory.py): per target the per-texel transfer image twice (the
+        per-texel means and the margin-filled result, W·H·n²·3 float32 each) and, with LDPRT,
+        the axis/tangent/ZH/error maps twice; once rasterised, the inner bake's own estimate
+        (its per-sample transfer) on top. Checked before rasterising and again after."""
+        W, H = self.texel.size
+        n2, K = self.settings.order ** 2, self.texel.ldprt
+        per_texel = n2 * 3 * 4 + (K * (3 + 3 + self.settings.order * 3) + 1) * 4 * bool(K)
+        need = 2 * W * H * per_texel * self._n_targets
+        inner = getattr(self, "inner", None)
+        return int(need + (inner.estimate_bytes() if inner is not None else 0))
+
+    def memory_request(self):
+        W, H = self.texel.size
+        return (f"a texel bake of {self._n_targets} target(s) at {W}x{H}, order {self.settings.order}"
+                + (f" with {self.texel.ldprt} LDPRT lobe(s)" if self.texel.ldprt else ""),
+                "lower the resolution or the order")
 
     # -- set-up ------------------------------------------------------------------------------
     def _prepare_target(self, t: TexelTarget, valid, by_name, diag, stream):

@@ -231,6 +231,7 @@ class TransferBake(jobs.ChunkedJob):
             self.points = concat_points(parts)
         self.order = s.order
         self.n2 = s.order * s.order
+        self.check_memory()  # before the tracer and sample tables are built
         self.local_dirs, self.weights = sampling.hemisphere(s.samples, s.sampling, s.pattern, s.seed)
         # [w_k Y_i(ω_k) | w_k] (S, n² + 1) on the exact-sum grid (core.fixedsum): the occluded
         # sums below are exact, so a point's transfer is the same bits for any chunk, worker
@@ -268,6 +269,38 @@ class TransferBake(jobs.ChunkedJob):
         self._blocks: list[_Block] = []
         self._pass0 = None
         self.timings["prepare_s"] = time.perf_counter() - t0
+
+    # -- memory ----------------------------------------------------------------------------
+    def estimate_bytes(self) -> int:
+        """Peak bytes of the arrays that grow with the request (core/memory.py).
+
+        Per point: the pass-0 transfer, the summed total and the result copies (3 × n²·3
+        float32). Per chunk in flight (workers + 1): its rays (origins and directions, 24 B),
+        the occlusion in float64 (8 B) and tracer scratch (~16 B). Interreflected: the front
+        hits of every ray, bounded by all of them hitting (3 corners × int32 column + float32
+        weight = 24 B, +12 B of re-indexed columns from the second bounce on), the bounce
+        source, current bounce and accumulator (3 × n²·3 float32 per point) and one block's
+        gather (3 × n²·C float32 per ray, C = 1 when the albedo's channels are proportional)
+        per chunk in flight."""
+        s = self.settings
+        P, S, n2 = len(self.points), s.samples, self.n2
+        per_point = n2 * 3 * 4
+        in_flight = (self.workers or jobs.cpu_count()) + 1
+        chunk = min(max(S, s.chunk_rays // S * S), P * S)  # rays per chunk
+        need = 3 * P * per_point + in_flight * chunk * 48
+        if s.mode == "interreflected":
+            a = self.points.albedo  # bounces move one channel when the channels are proportional
+            C = 1 if (np.all(a == a[:1]) or np.all(a == a[:, :1])) else 3
+            need += P * S * (24 + (12 if s.bounces > 1 else 0)) + 3 * P * per_point
+            need += in_flight * chunk * 3 * n2 * C * 4
+        return int(need)
+
+    def memory_request(self):
+        s = self.settings
+        return (f"{'an' if s.mode[0] in 'aeiou' else 'a'} {s.mode} transfer bake of {len(self.points)} points at order {s.order}, {s.samples} samples"
+                + (f", {s.bounces} bounce(s) (hit records for every ray)" if s.mode == "interreflected" else ""),
+                "lower the samples" + (" or bake shadowed (no bounces)" if s.mode == "interreflected" else "")
+                + ", or bake fewer/smaller meshes at a time")
 
     # -- rays ------------------------------------------------------------------------------
     def frames(self, rows: np.ndarray):

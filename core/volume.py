@@ -359,6 +359,7 @@ class VolumeBake(jobs.ChunkedJob):
         self.name = name
         self.grid = Grid.from_bounds(s.bounds, s.resolution)
         self.no2, self.ni2 = s.order * s.order, s.order_in * s.order_in
+        self.check_memory()  # before the surfaces' bake and the scene set-up
         meshes = list(meshes)
         self.surface = None
         reflect = [m.role != "blocker" for m in meshes]
@@ -605,6 +606,26 @@ class VolumeBake(jobs.ChunkedJob):
             dense = dense[:, None, :] * np.take(self._St, face, axis=1)[None]  # (ns, 3, Pc·S)
         Hm = (dense.reshape(ns * 3 * Pc, S) @ self._yo_w).reshape(ns, 3, Pc, self.no2)
         return Hm.transpose(2, 3, 0, 1)
+
+    def estimate_bytes(self) -> int:
+        """Peak bytes (core/memory.py): the probe matrices (n_out²·n_in²·3 float32 per probe)
+        twice (the bake's and the dilated result), and per chunk in flight (workers + 1) its
+        matrices (×4: the float64 escape sums, the rotations' copies), per ray its origin and
+        direction (24 B), hit record and mask (32 B) and the hit term's dense (n_s²·3 float32). The surfaces' transfer bake checks its own estimate."""
+        s = self.settings
+        P, S = self.grid.count, s.samples
+        per_probe = self.no2 * self.ni2 * 3 * 4
+        in_flight = (self.workers or jobs.cpu_count()) + 1
+        pc = min(P, max(1, s.chunk_rays // S))
+        ns2 = s.surface_order ** 2 if s.bounces > 0 else 0
+        return int(2 * P * per_probe + in_flight * (4 * pc * per_probe + pc * S * (56 + ns2 * 3 * 4)))
+
+    def memory_request(self):
+        s = self.settings
+        nx, ny, nz = self.grid.resolution
+        return (f"a probe volume of {nx}x{ny}x{nz} probes with {s.order}->{s.order_in} matrices "
+                f"({self.no2}x{self.ni2}x3 float32 each)",
+                "lower the resolution or the orders (--order/--order-in)")
 
     def ray_batch(self, rows: np.ndarray):
         """The exact rays the bake traces for probes ``rows`` (flat indices) at their current
