@@ -13,10 +13,12 @@
         --samples S [--bounces B] [--high HIGH.obj --cage D] [--ldprt K] --out DIR   (core/texel_cli.py)
 
 Output layout of ``bake`` (npz): for each mesh ``NAME`` (the file stem, made unique)
-``NAME/positions (V,3) float32``, ``NAME/normals (V,3) float32``, ``NAME/faces (F,3) int32``,
+``NAME/positions (V,3) float32`` (float64 when float32 cannot hold them to 10⁻⁶ of the mesh's
+size: a mesh far from the origin), ``NAME/normals (V,3) float32``, ``NAME/faces (F,3) int32``,
 ``NAME/transfer (V,n²,3) float32``; plus ``meshes`` (names in input order) and ``metadata``
 (a JSON string: convention, order, mode, samples, bounces, seed, timings, ...).
-Vertex count and order of every input file are kept exactly.
+Vertex count and order of every input file are kept exactly. Written atomically through
+:mod:`core.npzio` (the same layout :func:`core.npzio.read_targets` reads).
 """
 from __future__ import annotations
 
@@ -75,7 +77,7 @@ def cmd_bake(args) -> int:
     targets = {}
     for m in meshes:
         p, f = meshprep.validate(m.name, m.positions, m.faces)
-        targets[m.name] = {"positions": p.astype(np.float32),
+        targets[m.name] = {"positions": meshprep.storage_positions(p),  # float64 where float32 would collapse
                            "normals": meshprep.vertex_normals(p, f).astype(np.float32),
                            "faces": f.astype(np.int32), "transfer": res.transfers[m.name]}
     out = npzio.write_targets(out, transfer.KIND, targets, res.metadata, compressed=args.compress)

@@ -70,12 +70,43 @@ def row_norms(v: np.ndarray) -> np.ndarray:
 
 def vertex_normals(p: np.ndarray, f: np.ndarray, fn: np.ndarray | None = None) -> np.ndarray:
     """Area-weighted unit vertex normals ``(V, 3) float64``; zero for loose vertices or
-    vertices whose faces all have zero area."""
+    vertices whose faces all have zero area.
+
+    Scale-free: the summed face normals (length 2 × area) are scaled by a power of two that
+    brings the mesh's extent to [0.5, 1) before the degenerate test, so a mesh 10⁻¹² units
+    across gets the normals of the same mesh 1 unit across (the scaling is exact: for
+    unit-sized meshes the result is bit for bit what it was)."""
     if fn is None:
         fn = face_normals(p, f)
     idx = f.reshape(-1)
     n = np.stack([np.bincount(idx, np.repeat(fn[:, c], 3), minlength=len(p)) for c in range(3)], axis=1)
-    return normalize_or_zero(n)
+    k = -extent_exponent(p)
+    return normalize_or_zero(np.ldexp(n, 2 * k) if k else n)
+
+
+def extent_exponent(p: np.ndarray) -> int:
+    """``e`` with the mesh's largest bounding-box side in [2^(e-1), 2^e) (0 for a point)."""
+    if len(p) == 0:
+        return 0
+    ext = float(np.max(np.max(p, axis=0) - np.min(p, axis=0)))
+    return int(np.frexp(ext)[1]) if ext > 0 and np.isfinite(ext) else 0
+
+
+# Stored float32 positions must be within this fraction of the mesh's size of the float64 ones.
+STORE_FLOAT32_REL = 1e-6
+
+
+def storage_positions(p: np.ndarray) -> np.ndarray:
+    """Positions for a file: float32 (the layout's default) unless float32 cannot hold them to
+    :data:`STORE_FLOAT32_REL` of the mesh's size — a mesh far from the origin (10⁸ units away a
+    float32 step is 8 units) — then float64, so a stored mesh never collapses."""
+    p = np.asarray(p, dtype=np.float64)
+    p32 = p.astype(np.float32)
+    if len(p) == 0:
+        return p32
+    size = float(np.max(np.max(p, axis=0) - np.min(p, axis=0)))
+    err = float(np.max(np.abs(p32.astype(np.float64) - p)))
+    return p if err > STORE_FLOAT32_REL * size else p32
 
 
 def normalize_or_zero(v: np.ndarray) -> np.ndarray:

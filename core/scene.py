@@ -153,6 +153,10 @@ def albedo_array(name, albedo, nverts, log) -> np.ndarray:
     return a.astype(np.float32)
 
 
+_TINY = 1e-140  # meshes smaller than this have triangle areas (size²) below double precision's range
+_OFFSET_SIZES = 20.0  # a mesh smaller than this many scene ray offsets gets the "too small" warning
+
+
 def prepare(meshes, log: Log) -> PreparedScene:
     """Validate and concatenate the meshes of a joint bake (``ValueError`` with the reason)."""
     if not meshes:
@@ -178,6 +182,10 @@ def prepare(meshes, log: Log) -> PreparedScene:
             n = meshprep.normalize_or_zero(np.where(np.isfinite(n), n, 0.0))
         area = 0.5 * meshprep.row_norms(fn)
         if not np.any(area > 0):
+            size = float(np.max(p.max(axis=0) - p.min(axis=0)))
+            if size > 0 and size < _TINY:
+                raise ValueError(f"mesh {m.name!r} is too small to bake: {size:.3g} units across, its triangle "
+                                 "areas vanish in double precision; scale it up (and the scene with it)")
             raise ValueError(f"mesh {m.name!r} has zero surface area (all faces degenerate)")
         if m.role != "blocker" and meshprep.is_inside_out(p, f, fn):
             # Not flipped: a closed mesh facing inwards is a valid interior (a room).
@@ -204,6 +212,16 @@ def prepare(meshes, log: Log) -> PreparedScene:
     # resolution of the scene so rays never re-hit their own surface, but far below any
     # plausible wall thickness so nothing leaks through thin geometry.
     eps = np.maximum(tolerances.RAY_OFFSET_EDGE * np.concatenate(eps_l), tolerances.RAY_OFFSET_SCENE * diag)
+    floor = tolerances.RAY_OFFSET_SCENE * diag
+    for i, m in enumerate(meshes):  # a mesh next to the scene's floor offset cannot shadow itself
+        if m.role == "blocker":
+            continue
+        pm = pos_l[i]
+        size = float(np.max(pm.max(axis=0) - pm.min(axis=0)))
+        if size < _OFFSET_SIZES * floor:
+            log.warning(f"mesh {m.name!r} is too small for the ray offsets of this scene: {size:.3g} units across, "
+                        f"while rays start {floor:.3g} off the surface ({tolerances.RAY_OFFSET_SCENE:g} of the scene's "
+                        f"{diag:.3g} diagonal); its own shadows are lost: bake it in a smaller scene or scale it up")
     return PreparedScene(names, roles, np.array(offsets), positions, np.concatenate(face_l),
                          np.concatenate(blk_l), np.concatenate(nrm_l), np.concatenate(alb_l), eps,
                          np.concatenate(fn_l))

@@ -375,7 +375,9 @@ class Volume:
             arrays["matrix"] = self.matrix
             meta.pop("pca", None)
         if self.scene is not None:
-            arrays["scene_positions"] = np.asarray(self.scene[0], dtype=np.float32)
+            from . import meshprep
+
+            arrays["scene_positions"] = meshprep.storage_positions(self.scene[0])  # float64 far from the origin
             arrays["scene_faces"] = np.asarray(self.scene[1], dtype=np.int32)
         arrays["metadata"] = np.array(json.dumps(meta))
         from . import npzio
