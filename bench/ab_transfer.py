@@ -3,8 +3,9 @@
     .venv/bin/python bench/ab_transfer.py --base /path/to/other/checkout [--rounds 6] [--json OUT]
 
 Each round runs one child process per side (order alternating between rounds), each child
-timing the bakes of ``CASES`` on the Stanford bunny (best of 2 per case). Ratios (new ÷ old
-wall time) are formed within a round, so the box's drift (a shared VM swings ±25 % within
+timing the bakes of ``CASES`` on the Stanford bunny (best of 2 per case; wall time, and the
+process's CPU time as "[cpu]", which a loaded box disturbs less). Ratios (new ÷ old) are
+formed within a round, so the box's drift (a shared VM swings ±25 % within
 minutes) moves both sides together; the report gives per-case medians and spreads. Use a
 ``git worktree add /tmp/base <ref>`` (or ``git archive <ref> | tar -x -C /tmp/base``) for
 the baseline; it must hold ``core/`` and ``tests/data``.
@@ -28,7 +29,7 @@ CASES = {  # name -> BakeSettings keywords
 }
 
 _CHILD = r"""
-import json, sys, time
+import json, resource, sys, time
 sys.path.insert(0, {root!r})
 import numpy as np, trimesh
 from core import transfer
@@ -36,14 +37,18 @@ from core.transfer import BakeSettings, MeshInput
 m = trimesh.load({mesh!r}, process=False, maintain_order=True)
 ms = [MeshInput("mesh", np.asarray(m.vertices), np.asarray(m.faces))]
 cases = json.loads({cases!r})
+def cpu():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 out = {{}}
 for name, kw in cases.items():
-    best = float("inf")
+    best, best_cpu = float("inf"), float("inf")
     for _ in range(2):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), cpu()
         transfer.bake(ms, BakeSettings(**kw))
-        best = min(best, time.perf_counter() - t)
+        best, best_cpu = min(best, time.perf_counter() - t), min(best_cpu, cpu() - c)
     out[name] = best
+    out[name + " [cpu]"] = best_cpu
 print(json.dumps(out))
 """
 
@@ -69,9 +74,9 @@ def main():
         order = [("old", base), ("new", ROOT)] if r % 2 == 0 else [("new", ROOT), ("old", base)]
         res = {side: child(root, mesh) for side, root in order}
         rounds.append(res)
-        print(f"round {r + 1}: " + ", ".join(f"{k}: {res['new'][k] / res['old'][k]:.3f}" for k in CASES), flush=True)
+        print(f"round {r + 1}: " + ", ".join(f"{k}: {res['new'][k] / res['old'][k]:.3f}" for k in res["new"]), flush=True)
     report = {}
-    for k in CASES:
+    for k in rounds[0]["new"]:
         ratio = [rd["new"][k] / rd["old"][k] for rd in rounds]
         report[k] = {"old_s": float(np.median([rd["old"][k] for rd in rounds])),
                      "new_s": float(np.median([rd["new"][k] for rd in rounds])),

@@ -51,6 +51,14 @@ def rotate_directions(frames_R: np.ndarray, local_dirs: np.ndarray) -> np.ndarra
     return out.reshape(-1, 3)
 
 
+def rows_times(a: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """``a @ R`` for row vectors ``a (..., 3)`` and one ``R (3, 3)``, as fixed-order
+    multiply-adds in float64 (a matmul's BLAS kernel rounds differently between CPUs)."""
+    a = np.asarray(a, dtype=np.float64)
+    R = np.asarray(R, dtype=np.float64)
+    return a[..., 0:1] * R[0] + a[..., 1:2] * R[1] + a[..., 2:3] * R[2]
+
+
 def twist_angles(count: int, seed: int) -> np.ndarray:
     """Deterministic per-point twists ``(count,)`` in [0, 2π) for a seed."""
     return np.random.default_rng([seed, 0x7157]).random(count) * (2.0 * np.pi)

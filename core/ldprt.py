@@ -423,7 +423,9 @@ def to_object_space(arrays: dict, R) -> dict:
     """Axes world → the frame whose world rotation is ``R`` (3, 3): ``a' = Rᵀ a``."""
     R = np.asarray(R, dtype=np.float64)
     axes = np.asarray(arrays["axes"], dtype=np.float64)
-    return {**arrays, "axes": (axes @ R).astype(np.float32)}  # row vectors: (Rᵀ a)ᵀ = aᵀ R
+    from .frames import rows_times  # fixed-order (not BLAS): the same axes on every CPU
+
+    return {**arrays, "axes": rows_times(axes, R).astype(np.float32)}  # row vectors: (Rᵀ a)ᵀ = aᵀ R
 
 
 def summary(error) -> dict:

@@ -224,18 +224,59 @@ def rotate_zyz_batch(coeffs: np.ndarray, alpha, beta, gamma) -> np.ndarray:
     Returns
     -------
     Same shape and dtype as ``coeffs``.
+
+    ``Ry(β) = Rx(-90°) Rz(β) Rx(+90°)``, applied right to left. Everything runs on the
+    coefficient-major layout ``(n², B, C)`` (long inner loops, one transpose in and one out)
+    and in a fixed order of elementwise operations — no BLAS — so an item's result does not
+    depend on the batch it shares nor on the CPU (see :func:`apply_matrix`).
     """
     c = np.asarray(coeffs)
+    if c.dtype.kind != "f":
+        c = c.astype(np.float64)
+    B, n2 = c.shape[:2]
     order = sh.order_of(c[0])
     dxp, dxm = _x90_blocks(order)
-    dxp = dxp.astype(c.dtype)
-    dxm = dxm.astype(c.dtype)
-    # Ry(β) = Rx(-90°) Rz(β) Rx(+90°): apply right-to-left.
-    t = rotate_z_batch(c, np.asarray(gamma))
-    t = apply_matrix(dxp, t)
-    t = rotate_z_batch(t, np.asarray(beta))
-    t = apply_matrix(dxm, t)
-    return rotate_z_batch(t, np.asarray(alpha))
+    sp, sm = _x90_spans(order)
+    X = np.ascontiguousarray(np.moveaxis(c, 1, 0)).reshape(n2, B, -1)
+    X = _rotate_z_t(X, np.asarray(gamma), order)
+    X = _apply_t(dxp.astype(c.dtype), sp, X)
+    X = _rotate_z_t(X, np.asarray(beta), order)
+    X = _apply_t(dxm.astype(c.dtype), sm, X)
+    X = _rotate_z_t(X, np.asarray(alpha), order)
+    return np.ascontiguousarray(np.moveaxis(X.reshape((n2, B) + c.shape[2:]), 0, 1))
+
+
+def _rotate_z_t(X: np.ndarray, angle, order: int) -> np.ndarray:
+    """:func:`rotate_z_batch` on the coefficient-major layout ``X (n², B, K)``."""
+    cos_col, sin_col, partner = _z_tables(order)
+    ang = np.arange(order, dtype=np.float64)[:, None] * np.asarray(angle, dtype=np.float64).reshape(1, -1)
+    cs = np.cos(ang).astype(X.dtype, copy=False)
+    sn = np.sin(ang).astype(X.dtype, copy=False)
+    cos_i = cs[cos_col][:, :, None]  # (n², B, 1): cos(|m|α)
+    sin_i = np.concatenate([-sn, sn], axis=0)[sin_col][:, :, None]  # -sin(mα) for m > 0, +sin(|m|α) for m < 0
+    out = X * cos_i
+    out += X[partner] * sin_i
+    return out
+
+
+def _apply_t(D: np.ndarray, spans, X: np.ndarray) -> np.ndarray:
+    """``D @ X`` on the coefficient-major layout ``X (n², ...)``: per input coefficient ``j``
+    (ascending) one multiply-add over the rows ``lo:hi`` its column reaches."""
+    flat = X.reshape(X.shape[0], -1)
+    out = np.zeros_like(flat)
+    tmp = np.empty_like(flat)
+    for j, (lo, hi) in enumerate(spans):
+        if lo == hi:
+            continue
+        w = tmp[: hi - lo]
+        np.multiply(D[lo:hi, j, None], flat[j][None, :], out=w)
+        out[lo:hi] += w
+    return out.reshape(X.shape)
+
+
+@functools.lru_cache(maxsize=None)
+def _x90_spans(order: int):
+    return tuple(tuple(_column_spans(D)) for D in _x90_blocks(order))
 
 
 def apply_matrix(D: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -253,16 +294,8 @@ def apply_matrix(D: np.ndarray, t: np.ndarray) -> np.ndarray:
     if D.shape != (n2, n2):
         raise ValueError(f"matrix of shape {D.shape} cannot act on {n2} coefficients")
     dt = np.result_type(D.dtype, t.dtype) if t.dtype.kind != "f" else t.dtype
-    Dc = D.astype(dt, copy=False)
     tt = np.ascontiguousarray(np.moveaxis(t, 1, 0).reshape(n2, -1), dtype=dt)  # (n², B·C)
-    out = np.zeros_like(tt)
-    tmp = np.empty_like(tt)
-    for j, (lo, hi) in enumerate(_column_spans(D)):
-        if lo == hi:
-            continue
-        w = tmp[: hi - lo]
-        np.multiply(Dc[lo:hi, j, None], tt[j][None, :], out=w)
-        out[lo:hi] += w
+    out = _apply_t(D.astype(dt, copy=False), tuple(_column_spans(D)), tt)
     return np.ascontiguousarray(np.moveaxis(out.reshape((n2, t.shape[0]) + t.shape[2:]), 0, 1))
 
 

@@ -213,7 +213,9 @@ def to_object_space(arrays: dict, R) -> dict:
     flat = transfer.to_object_space({"transfer": t.reshape((-1,) + t.shape[-2:])}, R)["transfer"]
     out["transfer"] = np.ascontiguousarray(flat.reshape(t.shape), dtype=np.float32)
     if "axes" in arrays:
-        out["axes"] = (np.asarray(arrays["axes"], dtype=np.float64) @ np.asarray(R, dtype=np.float64)).astype(np.float32)
+        from .frames import rows_times  # fixed order (not BLAS): the same axes on every CPU
+
+        out["axes"] = rows_times(arrays["axes"], R).astype(np.float32)
     return out
 
 

@@ -346,6 +346,7 @@ class TransferBake(jobs.ChunkedJob):
                 full[traced] = occ
                 occ = full
             # One exact product gives both Σ_k w_k V̄_k Y_i(ω_k) and Σ_k w_k V̄_k (V̄: occluded).
+            # (Skipping the fully open rows measured slower on the bunny: 15 % of its rows.)
             m = fixedsum.masked_sums(occ, self._wy_w)
             # MC estimate + f_vis · e = quad − m + (1 − o)·e = (exact − m) − o·e, o = occluded
             # fraction. Written so both ends are exact: fully visible (m = 0, o = 0) gives
