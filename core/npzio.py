@@ -169,8 +169,7 @@ def write_targets(path, kind: str, targets: dict, metadata: dict, compressed: bo
             raise ValueError(f"extra array name {key!r} clashes with the layout")
         arrays[key] = np.asarray(arr)
     for name, arrs in targets.items():
-        if "/" in str(name):
-            raise ValueError(f"target name {name!r} contains '/', which the npz layout uses as separator")
+        # A name may hold "/" (glTF node paths): readers go by the `meshes` list, not by splitting keys.
         missing = [k for k in REQUIRED[kind] if k not in arrs]
         if missing:
             raise ValueError(f"target {name!r} lacks {missing} for a {kind} file")

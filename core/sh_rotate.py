@@ -237,41 +237,50 @@ def rotate_zyz_batch(coeffs: np.ndarray, alpha, beta, gamma) -> np.ndarray:
     order = sh.order_of(c[0])
     dxp, dxm = _x90_blocks(order)
     sp, sm = _x90_spans(order)
-    X = np.ascontiguousarray(np.moveaxis(c, 1, 0)).reshape(n2, B, -1)
-    X = _rotate_z_t(X, np.asarray(gamma), order)
-    X = _apply_t(dxp.astype(c.dtype), sp, X)
-    X = _rotate_z_t(X, np.asarray(beta), order)
-    X = _apply_t(dxm.astype(c.dtype), sm, X)
-    X = _rotate_z_t(X, np.asarray(alpha), order)
-    return np.ascontiguousarray(np.moveaxis(X.reshape((n2, B) + c.shape[2:]), 0, 1))
+    X = np.ascontiguousarray(np.moveaxis(c, 1, 0)).reshape(n2, -1)  # (n², B·K)
+    K = X.shape[1] // max(B, 1)
+    Y = np.empty_like(X)  # three work buffers for the five steps: no temporaries
+    T = np.empty_like(X)
+    _rotate_z_t(X, Y, T, np.asarray(gamma), order, K)
+    _apply_t(dxp.astype(c.dtype), sp, Y, X, T)
+    _rotate_z_t(X, Y, T, np.asarray(beta), order, K)
+    _apply_t(dxm.astype(c.dtype), sm, Y, X, T)
+    _rotate_z_t(X, Y, T, np.asarray(alpha), order, K)
+    return np.ascontiguousarray(np.moveaxis(Y.reshape((n2, B) + c.shape[2:]), 0, 1))
 
 
-def _rotate_z_t(X: np.ndarray, angle, order: int) -> np.ndarray:
-    """:func:`rotate_z_batch` on the coefficient-major layout ``X (n², B, K)``."""
+def _rotate_z_t(X: np.ndarray, out: np.ndarray, tmp: np.ndarray, angle, order: int, K: int = 1):
+    """:func:`rotate_z_batch` on the coefficient-major layout ``X (n², B·K)`` into ``out``
+    (``tmp``: scratch of the same shape)."""
     cos_col, sin_col, partner = _z_tables(order)
     ang = np.arange(order, dtype=np.float64)[:, None] * np.asarray(angle, dtype=np.float64).reshape(1, -1)
     cs = np.cos(ang).astype(X.dtype, copy=False)
     sn = np.sin(ang).astype(X.dtype, copy=False)
-    cos_i = cs[cos_col][:, :, None]  # (n², B, 1): cos(|m|α)
-    sin_i = np.concatenate([-sn, sn], axis=0)[sin_col][:, :, None]  # -sin(mα) for m > 0, +sin(|m|α) for m < 0
-    out = X * cos_i
-    out += X[partner] * sin_i
-    return out
+    cos_i = cs[cos_col]  # (n², B): cos(|m|α)
+    sin_i = np.concatenate([-sn, sn], axis=0)[sin_col]  # -sin(mα) for m > 0, +sin(|m|α) for m < 0
+    if K > 1:
+        cos_i = np.repeat(cos_i, K, axis=1)
+        sin_i = np.repeat(sin_i, K, axis=1)
+    np.multiply(X, cos_i, out=out)
+    np.take(X, partner, axis=0, out=tmp)
+    tmp *= sin_i
+    out += tmp
 
 
-def _apply_t(D: np.ndarray, spans, X: np.ndarray) -> np.ndarray:
-    """``D @ X`` on the coefficient-major layout ``X (n², ...)``: per input coefficient ``j``
-    (ascending) one multiply-add over the rows ``lo:hi`` its column reaches."""
-    flat = X.reshape(X.shape[0], -1)
-    out = np.zeros_like(flat)
-    tmp = np.empty_like(flat)
+def _apply_t(D: np.ndarray, spans, X: np.ndarray, out: np.ndarray | None = None, tmp: np.ndarray | None = None):
+    """``D @ X`` on the coefficient-major layout ``X (n², N)`` (into ``out`` if given): per
+    input coefficient ``j`` (ascending) one multiply-add over the rows ``lo:hi`` its column
+    reaches."""
+    out = np.zeros_like(X) if out is None else out
+    out[...] = 0.0
+    tmp = np.empty_like(X) if tmp is None else tmp
     for j, (lo, hi) in enumerate(spans):
         if lo == hi:
             continue
         w = tmp[: hi - lo]
-        np.multiply(D[lo:hi, j, None], flat[j][None, :], out=w)
+        np.multiply(D[lo:hi, j, None], X[j][None, :], out=w)
         out[lo:hi] += w
-    return out.reshape(X.shape)
+    return out
 
 
 @functools.lru_cache(maxsize=None)
@@ -295,7 +304,7 @@ def apply_matrix(D: np.ndarray, t: np.ndarray) -> np.ndarray:
         raise ValueError(f"matrix of shape {D.shape} cannot act on {n2} coefficients")
     dt = np.result_type(D.dtype, t.dtype) if t.dtype.kind != "f" else t.dtype
     tt = np.ascontiguousarray(np.moveaxis(t, 1, 0).reshape(n2, -1), dtype=dt)  # (n², B·C)
-    out = _apply_t(D.astype(dt, copy=False), tuple(_column_spans(D)), tt)
+    out = _apply_t(D.astype(dt, copy=False), tuple(_column_spans(D)), tt)  # (n², B·C)
     return np.ascontiguousarray(np.moveaxis(out.reshape((n2, t.shape[0]) + t.shape[2:]), 0, 1))
 
 
