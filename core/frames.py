@@ -7,6 +7,8 @@ exactly and cheaply (:func:`core.sh_rotate.rotate_zyz_batch`).
 """
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from . import tolerances
@@ -33,14 +35,15 @@ def rotate_directions(frames_R: np.ndarray, local_dirs: np.ndarray) -> np.ndarra
     per component in a fixed order (``R[:, i, 0]·x + R[:, i, 1]·y + R[:, i, 2]·z``) rather
     than one batched ``matmul``: numpy hands that to BLAS, whose kernel (FMA or not) differs
     between CPUs, so the rays, and through grazing hits the bake, would too. Each step runs
-    along the S axis (long inner loops); measured ~1.5× the matmul, a few % of tracing them.
+    along the S axis (long inner loops) in per-thread scratch buffers (fresh ones cost page
+    faults on every chunk).
     """
     R = np.asarray(frames_R, dtype=np.float32)
     lt = np.ascontiguousarray(np.asarray(local_dirs, dtype=np.float32).T)  # (3, S)
     P, S = R.shape[0], lt.shape[1]
     out = np.empty((P, S, 3), dtype=np.float32)
-    acc = np.empty((P, S), dtype=np.float32)
-    tmp = np.empty((P, S), dtype=np.float32)
+    acc, tmp = _scratch(P * S)
+    acc, tmp = acc[: P * S].reshape(P, S), tmp[: P * S].reshape(P, S)
     for i in range(3):
         np.multiply(R[:, i, 0:1], lt[0][None], out=acc)
         np.multiply(R[:, i, 1:2], lt[1][None], out=tmp)
@@ -49,6 +52,19 @@ def rotate_directions(frames_R: np.ndarray, local_dirs: np.ndarray) -> np.ndarra
         acc += tmp
         out[:, :, i] = acc
     return out.reshape(-1, 3)
+
+
+_SCRATCH = threading.local()
+
+
+def _scratch(n: int):
+    """Two float32 work arrays of at least ``n`` elements, kept per thread (bounded by the
+    largest chunk a thread has seen)."""
+    buf = getattr(_SCRATCH, "buf", None)
+    if buf is None or buf[0].size < n:
+        buf = (np.empty(n, dtype=np.float32), np.empty(n, dtype=np.float32))
+        _SCRATCH.buf = buf
+    return buf
 
 
 def rows_times(a: np.ndarray, R: np.ndarray) -> np.ndarray:
