@@ -7,6 +7,8 @@ exactly and cheaply (:func:`core.sh_rotate.rotate_zyz_batch`).
 """
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from . import tolerances
@@ -24,6 +26,53 @@ def normal_frames(normals: np.ndarray, twist: np.ndarray):
     alpha = np.arctan2(n[:, 1], n[:, 0])
     gamma = np.asarray(twist, dtype=np.float64)
     return alpha, beta, gamma, euler_zyz_matrix(alpha, beta, gamma)
+
+
+def rotate_directions(frames_R: np.ndarray, local_dirs: np.ndarray) -> np.ndarray:
+    """``(P·S, 3) float32`` directions ``R_p @ l_k`` (point-major) of a shared local set.
+
+    frames_R : (P, 3, 3) float32; local_dirs : (S, 3) float32. Written as three multiply-adds
+    per component in a fixed order (``R[:, i, 0]·x + R[:, i, 1]·y + R[:, i, 2]·z``) rather
+    than one batched ``matmul``: numpy hands that to BLAS, whose kernel (FMA or not) differs
+    between CPUs, so the rays, and through grazing hits the bake, would too. Each step runs
+    along the S axis (long inner loops) in per-thread scratch buffers (fresh ones cost page
+    faults on every chunk).
+    """
+    R = np.asarray(frames_R, dtype=np.float32)
+    lt = np.ascontiguousarray(np.asarray(local_dirs, dtype=np.float32).T)  # (3, S)
+    P, S = R.shape[0], lt.shape[1]
+    out = np.empty((P, S, 3), dtype=np.float32)
+    acc, tmp = _scratch(P * S)
+    acc, tmp = acc[: P * S].reshape(P, S), tmp[: P * S].reshape(P, S)
+    for i in range(3):
+        np.multiply(R[:, i, 0:1], lt[0][None], out=acc)
+        np.multiply(R[:, i, 1:2], lt[1][None], out=tmp)
+        acc += tmp
+        np.multiply(R[:, i, 2:3], lt[2][None], out=tmp)
+        acc += tmp
+        out[:, :, i] = acc
+    return out.reshape(-1, 3)
+
+
+_SCRATCH = threading.local()
+
+
+def _scratch(n: int):
+    """Two float32 work arrays of at least ``n`` elements, kept per thread (bounded by the
+    largest chunk a thread has seen)."""
+    buf = getattr(_SCRATCH, "buf", None)
+    if buf is None or buf[0].size < n:
+        buf = (np.empty(n, dtype=np.float32), np.empty(n, dtype=np.float32))
+        _SCRATCH.buf = buf
+    return buf
+
+
+def rows_times(a: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """``a @ R`` for row vectors ``a (..., 3)`` and one ``R (3, 3)``, as fixed-order
+    multiply-adds in float64 (a matmul's BLAS kernel rounds differently between CPUs)."""
+    a = np.asarray(a, dtype=np.float64)
+    R = np.asarray(R, dtype=np.float64)
+    return a[..., 0:1] * R[0] + a[..., 1:2] * R[1] + a[..., 2:3] * R[2]
 
 
 def twist_angles(count: int, seed: int) -> np.ndarray:

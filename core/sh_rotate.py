@@ -224,25 +224,98 @@ def rotate_zyz_batch(coeffs: np.ndarray, alpha, beta, gamma) -> np.ndarray:
     Returns
     -------
     Same shape and dtype as ``coeffs``.
+
+    ``Ry(β) = Rx(-90°) Rz(β) Rx(+90°)``, applied right to left. Everything runs on the
+    coefficient-major layout ``(n², B, C)`` (long inner loops, one transpose in and one out)
+    and in a fixed order of elementwise operations — no BLAS — so an item's result does not
+    depend on the batch it shares nor on the CPU (see :func:`apply_matrix`).
     """
     c = np.asarray(coeffs)
+    if c.dtype.kind != "f":
+        c = c.astype(np.float64)
+    B, n2 = c.shape[:2]
     order = sh.order_of(c[0])
     dxp, dxm = _x90_blocks(order)
-    dxp = dxp.astype(c.dtype)
-    dxm = dxm.astype(c.dtype)
-    # Ry(β) = Rx(-90°) Rz(β) Rx(+90°): apply right-to-left.
-    t = rotate_z_batch(c, np.asarray(gamma))
-    t = apply_matrix(dxp, t)
-    t = rotate_z_batch(t, np.asarray(beta))
-    t = apply_matrix(dxm, t)
-    return rotate_z_batch(t, np.asarray(alpha))
+    sp, sm = _x90_spans(order)
+    X = np.ascontiguousarray(np.moveaxis(c, 1, 0)).reshape(n2, -1)  # (n², B·K)
+    K = X.shape[1] // max(B, 1)
+    Y = np.empty_like(X)  # three work buffers for the five steps: no temporaries
+    T = np.empty_like(X)
+    _rotate_z_t(X, Y, T, np.asarray(gamma), order, K)
+    _apply_t(dxp.astype(c.dtype), sp, Y, X, T)
+    _rotate_z_t(X, Y, T, np.asarray(beta), order, K)
+    _apply_t(dxm.astype(c.dtype), sm, Y, X, T)
+    _rotate_z_t(X, Y, T, np.asarray(alpha), order, K)
+    return np.ascontiguousarray(np.moveaxis(Y.reshape((n2, B) + c.shape[2:]), 0, 1))
+
+
+def _rotate_z_t(X: np.ndarray, out: np.ndarray, tmp: np.ndarray, angle, order: int, K: int = 1):
+    """:func:`rotate_z_batch` on the coefficient-major layout ``X (n², B·K)`` into ``out``
+    (``tmp``: scratch of the same shape)."""
+    cos_col, sin_col, partner = _z_tables(order)
+    ang = np.arange(order, dtype=np.float64)[:, None] * np.asarray(angle, dtype=np.float64).reshape(1, -1)
+    cs = np.cos(ang).astype(X.dtype, copy=False)
+    sn = np.sin(ang).astype(X.dtype, copy=False)
+    cos_i = cs[cos_col]  # (n², B): cos(|m|α)
+    sin_i = np.concatenate([-sn, sn], axis=0)[sin_col]  # -sin(mα) for m > 0, +sin(|m|α) for m < 0
+    if K > 1:
+        cos_i = np.repeat(cos_i, K, axis=1)
+        sin_i = np.repeat(sin_i, K, axis=1)
+    np.multiply(X, cos_i, out=out)
+    np.take(X, partner, axis=0, out=tmp)
+    tmp *= sin_i
+    out += tmp
+
+
+def _apply_t(D: np.ndarray, spans, X: np.ndarray, out: np.ndarray | None = None, tmp: np.ndarray | None = None):
+    """``D @ X`` on the coefficient-major layout ``X (n², N)`` (into ``out`` if given): per
+    input coefficient ``j`` (ascending) one multiply-add over the rows ``lo:hi`` its column
+    reaches."""
+    out = np.zeros_like(X) if out is None else out
+    out[...] = 0.0
+    tmp = np.empty_like(X) if tmp is None else tmp
+    for j, (lo, hi) in enumerate(spans):
+        if lo == hi:
+            continue
+        w = tmp[: hi - lo]
+        np.multiply(D[lo:hi, j, None], X[j][None, :], out=w)
+        out[lo:hi] += w
+    return out
+
+
+@functools.lru_cache(maxsize=None)
+def _x90_spans(order: int):
+    return tuple(tuple(_column_spans(D)) for D in _x90_blocks(order))
 
 
 def apply_matrix(D: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """``D @ t[b]`` for every item of ``(B, n²)`` or ``(B, n², C)`` as one BLAS product
-    (a batched einsum here cost seconds per million points)."""
-    if t.ndim == 2:
-        return t @ D.T
-    b, n2 = t.shape[:2]
-    moved = np.moveaxis(t, 1, -1).reshape(-1, n2) @ D.T  # (B·C, n²)
-    return np.moveaxis(moved.reshape((b,) + t.shape[2:] + (n2,)), -1, 1)
+    """``D @ t[b]`` for every item of ``(B, n²)`` or ``(B, n², C)``, in ``t``'s dtype.
+
+    A fixed-order sum, not BLAS: output ``i`` is ``Σ_j D[i, j] t[j]`` added over ascending
+    ``j`` by elementwise multiply-adds, so an item's result never depends on how many items
+    share the call (chunking) nor on the CPU's BLAS kernel (FMA or not), which a ``t @ D.T``
+    did. One multiply-add per input coefficient over the rows it reaches (its band for the
+    block-diagonal SH rotations), run on the transposed layout (long inner loops).
+    """
+    D = np.asarray(D)
+    t = np.asarray(t)
+    n2 = t.shape[1]
+    if D.shape != (n2, n2):
+        raise ValueError(f"matrix of shape {D.shape} cannot act on {n2} coefficients")
+    dt = np.result_type(D.dtype, t.dtype) if t.dtype.kind != "f" else t.dtype
+    tt = np.ascontiguousarray(np.moveaxis(t, 1, 0).reshape(n2, -1), dtype=dt)  # (n², B·C)
+    out = _apply_t(D.astype(dt, copy=False), tuple(_column_spans(D)), tt)  # (n², B·C)
+    return np.ascontiguousarray(np.moveaxis(out.reshape((n2, t.shape[0]) + t.shape[2:]), 0, 1))
+
+
+def _column_spans(D: np.ndarray):
+    """``(lo, hi)`` per column of ``D``: the row range holding its non-zeros (``lo == hi``
+    for an all-zero column)."""
+    nz = np.asarray(D) != 0
+    n = nz.shape[0]
+    lo = np.argmax(nz, axis=0)
+    hi = n - np.argmax(nz[::-1], axis=0)
+    empty = ~nz.any(axis=0)
+    lo[empty] = 0
+    hi[empty] = 0
+    return zip(lo.tolist(), hi.tolist())

@@ -44,7 +44,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import frames, jobs, raytrace, sampling, sh, sh_ops, sh_rotate
+from . import fixedsum, frames, jobs, raytrace, sampling, sh, sh_ops, sh_rotate
 from .jobs import Pass
 from .log import Log
 from .points import SamplePoints, concat_points, vertex_points
@@ -231,17 +231,26 @@ class TransferBake(jobs.ChunkedJob):
             self.points = concat_points(parts)
         self.order = s.order
         self.n2 = s.order * s.order
+        self.check_memory()  # before the tracer and sample tables are built
         self.local_dirs, self.weights = sampling.hemisphere(s.samples, s.sampling, s.pattern, s.seed)
-        self.wy = (sh.eval_basis(self.local_dirs, s.order) * self.weights[:, None]).astype(np.float32)
+        # [w_k Y_i(ω_k) | w_k] (S, n² + 1) on the exact-sum grid (core.fixedsum): the occluded
+        # sums below are exact, so a point's transfer is the same bits for any chunk, worker
+        # count and BLAS kernel.
+        self._wy_w = fixedsum.exact_table(np.c_[sh.eval_basis(self.local_dirs, s.order) * self.weights[:, None],
+                                                self.weights])
         exact = np.zeros(self.n2)
         for l in range(s.order):  # (A_l / π) Y_l0(ẑ), on m = 0 only
             exact[sh.index(l, 0)] = sh_ops.cosine_lobe_a(l) / np.pi * np.sqrt((2 * l + 1) / (4 * np.pi))
+        self._exact64 = exact
+        self._quad64 = self._wy_w[:, :-1].sum(axis=0)  # exact sums (any order)
+        self._quad_error64 = exact - self._quad64
+        self._weight_sum64 = float(self._wy_w[:, -1].sum())
+        self.wy = self._wy_w[:, :-1].astype(np.float32)
         self.exact = exact.astype(np.float32)
-        self.quad = self.wy.sum(axis=0)
-        self.quad_error = self.exact - self.quad
+        self.quad = self._quad64.astype(np.float32)
+        self.quad_error = self._quad_error64.astype(np.float32)
         self.weights32 = self.weights.astype(np.float32)
-        self._wy_w = np.ascontiguousarray(np.c_[self.wy, self.weights32])  # (S, n² + 1)
-        self.weight_sum = float(self.weights.sum())
+        self.weight_sum = self._weight_sum64
         self.engine = None
         if s.mode != "unshadowed":
             self.engine = self.scene.build_engine(s.backend, self.log)
@@ -260,6 +269,38 @@ class TransferBake(jobs.ChunkedJob):
         self._blocks: list[_Block] = []
         self._pass0 = None
         self.timings["prepare_s"] = time.perf_counter() - t0
+
+    # -- memory ----------------------------------------------------------------------------
+    def estimate_bytes(self) -> int:
+        """Peak bytes of the arrays that grow with the request (core/memory.py).
+
+        Per point: the pass-0 transfer, the summed total and the result copies (3 × n²·3
+        float32). Per chunk in flight (workers + 1): its rays (origins and directions, 24 B),
+        the occlusion in float64 (8 B) and tracer scratch (~16 B). Interreflected: the front
+        hits of every ray, bounded by all of them hitting (3 corners × int32 column + float32
+        weight = 24 B, +12 B of re-indexed columns from the second bounce on), the bounce
+        source, current bounce and accumulator (3 × n²·3 float32 per point) and one block's
+        gather (3 × n²·C float32 per ray, C = 1 when the albedo's channels are proportional)
+        per chunk in flight."""
+        s = self.settings
+        P, S, n2 = len(self.points), s.samples, self.n2
+        per_point = n2 * 3 * 4
+        in_flight = (self.workers or jobs.cpu_count()) + 1
+        chunk = min(max(S, s.chunk_rays // S * S), P * S)  # rays per chunk
+        need = 3 * P * per_point + in_flight * chunk * 48
+        if s.mode == "interreflected":
+            a = self.points.albedo  # bounces move one channel when the channels are proportional
+            C = 1 if (np.all(a == a[:1]) or np.all(a == a[:, :1])) else 3
+            need += P * S * (24 + (12 if s.bounces > 1 else 0)) + 3 * P * per_point
+            need += in_flight * chunk * 3 * n2 * C * 4
+        return int(need)
+
+    def memory_request(self):
+        s = self.settings
+        return (f"{'an' if s.mode[0] in 'aeiou' else 'a'} {s.mode} transfer bake of {len(self.points)} points at order {s.order}, {s.samples} samples"
+                + (f", {s.bounces} bounce(s) (hit records for every ray)" if s.mode == "interreflected" else ""),
+                "lower the samples" + (" or bake shadowed (no bounces)" if s.mode == "interreflected" else "")
+                + ", or bake fewer/smaller meshes at a time")
 
     # -- rays ------------------------------------------------------------------------------
     def frames(self, rows: np.ndarray):
@@ -304,11 +345,14 @@ class TransferBake(jobs.ChunkedJob):
                 full = np.zeros((vc, S), dtype=bool)
                 full[traced] = occ
                 occ = full
-            # One product gives both Σ_k w_k V̄_k Y_i(ω_k) and Σ_k w_k V̄_k (V̄: occluded).
-            m = occ.astype(np.float32) @ self._wy_w
-            # MC estimate + f_vis · e: exact when fully visible AND when fully occluded.
-            f_vis = 1.0 - m[:, -1] / self.weight_sum
-            local = self.quad - m[:, :-1] + f_vis[:, None] * self.quad_error
+            # One exact product gives both Σ_k w_k V̄_k Y_i(ω_k) and Σ_k w_k V̄_k (V̄: occluded).
+            # (Skipping the fully open rows measured slower on the bunny: 15 % of its rows.)
+            m = fixedsum.masked_sums(occ, self._wy_w)
+            # MC estimate + f_vis · e = quad − m + (1 − o)·e = (exact − m) − o·e, o = occluded
+            # fraction. Written so both ends are exact: fully visible (m = 0, o = 0) gives
+            # `exact`, fully occluded (m = quad, o = 1) gives e − e = 0, bit for bit.
+            o = m[:, -1] / self._weight_sum64
+            local = ((self._exact64 - m[:, :-1]) - o[:, None] * self._quad_error64).astype(np.float32)
         t = sh_rotate.rotate_zyz_batch(local, alpha, beta, gamma).astype(np.float32)
         t[~valid] = 0.0
         out = t[:, :, None] * self.points.albedo[rows][:, None, :]
