@@ -27,6 +27,7 @@ PRODUCTS = {
     "volume_sh": "volume",
     "ldprt": "ldprt",
     "sh_transfer_texel": "texel",
+    "shadow_field": "shadow_field",
 }
 REQUIRED = ("KIND", "LABEL", "DOMAIN", "ARRAYS", "METADATA_KEYS", "FIELDS", "to_object_space")
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 
-DOMAINS = ("vertex", "texel", "grid")
+DOMAINS = ("vertex", "texel", "grid", "field")
 
 
 @dataclasses.dataclass
