@@ -218,7 +218,7 @@ PRODUCTS = {p.kind: p for p in (TRANSFER, VOLUME, LDPRT, TEXEL)}
 
 # Core products without a Blender side yet (kind -> what it lacks). tests/blender/test_products.py
 # expects exactly these to lack one: adding a product's Blender side means removing it here.
-PENDING = {}
+PENDING = {"shadow_field": "issue 19: bake operator, EXR storage and EEVEE preview still to come"}
 
 
 def get(kind: str = DEFAULT_KIND) -> BlenderProduct:
