@@ -243,7 +243,7 @@ def cmd_ldprt(args) -> int:
 # Options whose values may start with "-" (negative coordinates): argparse would take
 # "--bounds -3,-3,0,3,3,2.5" for an unknown option, so such pairs are joined into
 # "--bounds=-3,..." before parsing.
-_NEGATIVE_VALUE_OPTIONS = ("--bounds", "--at")
+_NEGATIVE_VALUE_OPTIONS = ("--bounds", "--at", "--caster-at")
 
 
 def _join_negative_values(argv: list[str]) -> list[str]:
@@ -402,6 +402,9 @@ def build_parser() -> argparse.ArgumentParser:
     from . import texel_cli
 
     texel_cli.add_parser(sub)
+    from . import shadow_cli
+
+    shadow_cli.add_parsers(sub)  # shadowfield, attenuate
     return ap
 
 
@@ -409,6 +412,8 @@ def main(argv=None) -> int:
     ap = build_parser()
     args = ap.parse_args(_join_negative_values(sys.argv[1:] if argv is None else list(argv)))
     try:
+        if getattr(args, "handler", None) is not None:  # sub-commands of their own modules
+            return args.handler(args)
         if args.cmd == "texel":
             from . import texel_cli
 
