@@ -5,7 +5,7 @@
     python -m core.cli attenuate S.npz --env IMAGE [--mapping equirect|angular|cross] \
         [--rotate-z DEG] --caster-at X,Y,Z [--caster-at X,Y,Z ...] [--caster-rotate-z DEG] \
         [--caster-scale S] --points P.npy [--normals N.npy] [--mode ratio|max] \
-        [--normal-mode facing|cosine|sphere] [--json OUT]
+        [--normal-mode linear|facing|cosine|sphere] [--json OUT]
 
 ``shadowfield`` bakes the field of every mesh in ``MESH`` taken as one caster, in the file's
 frame (the caster's object frame), and writes the npz of :meth:`core.shadow_field.ShadowField.save`
@@ -62,8 +62,9 @@ def add_parsers(sub) -> None:
     a.add_argument("--normals", default=None, metavar="N.npy", help="(M, 3) receiver normals (world)")
     a.add_argument("--mode", choices=shadow_field.MODES, default="ratio",
                    help="ratio: shadowed / unshadowed irradiance; max: 1 - occluded / max unshadowed")
-    a.add_argument("--normal-mode", choices=shadow_field.NORMAL_MODES, default="sphere",
-                   help="how the receiver's normal enters (default: sphere)")
+    a.add_argument("--normal-mode", choices=shadow_field.NORMAL_MODES, default="linear",
+                   help="how the receiver's normal enters (default: linear, the moment vectors; "
+                        "docs/shadows.md)")
     a.add_argument("--json", default=None, help="output file (default: stdout)")
     a.set_defaults(handler=cmd_attenuate)
 

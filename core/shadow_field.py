@@ -39,6 +39,11 @@ Stored fields (per direction):
   ``u = 0``) fitted to the shells by least squares, then the ``2n²`` numbers ``(a, b)`` of every
   direction compressed by PCA (the notes: 16 vectors at order 4): ``prv_mean``,
   ``prv_basis``, ``prv_weights``. With ``pca = 0`` the basis is the identity (no compression).
+- *Moment field* (for receivers of any normal): the same rays give the first moments
+  ``moments[a, i] = ∫ (1 − V) ω_a Y_i dω`` (a = x, y, z), fitted and compressed the same way
+  (``mom_*``, ``3·pca`` vectors). While the caster stays above a receiver's horizon,
+  ``max(n·ω, 0) = n·ω`` over it, so the lost irradiance of a receiver of normal ``n`` is exactly
+  ``Σ_a n_a moments[a]·L`` up to the fits (the PRV vector is the special case ``n = −ω``).
 
 Runtime (:func:`attenuation`): the shadowed irradiance over the unshadowed one (``mode="ratio"``)
 or the occluded irradiance over the *largest* unshadowed irradiance of any normal
@@ -52,10 +57,13 @@ Product contract (registry kind ``shadow_field``, domain ``field``; see :mod:`co
     (2, n²) float32 (row 0: ``a``, row 1: ``b``); ``prv_basis`` (P, 2, n²) float32 (orthonormal
     rows over the flattened 2n²); ``prv_weights`` (6, N, N, P) float32; ``occlusion``
     (K, 6, N, N, n²) float32 the traced shells (shell k at ``u = (k+1)/K``), kept for checks and
-    refits. Metadata keys: ``order``, ``shells``, ``shell_u``, ``pca`` (P), ``resolution`` (N),
+    refits; ``mom_mean`` (2, 3, n²), ``mom_basis`` (PM, 2, 3, n²), ``mom_weights`` (6, N, N, PM)
+    and ``moments`` (K, 6, N, N, 3, n²) float32 the same for the moment vectors
+    (PM = :func:`moment_components`). Metadata keys: ``order``, ``shells``, ``shell_u``, ``pca`` (P), ``resolution`` (N),
     ``samples``, ``center``, ``radius``, ``fit`` (the formulas, in words), ``fit_error``
     (relative RMS of the quadratic vs the shells), ``pca_error`` (relative RMS of the PCA vs
-    the uncompressed fit), ``ao_fit_error``, ``directions`` (6 N²), ``layout`` (the cube-map
+    the uncompressed fit), ``mom_fit_error`` and ``mom_pca_error`` (the same for the moment
+    vectors), ``ao_fit_error``, ``directions`` (6 N²), ``layout`` (the cube-map
     layout), ``estimator``, ``ray_backend``, ``rays``, ``triangles`` and ``timings``.
     :func:`to_object_space` returns the arrays unchanged: the field is baked from the caster's
     object-space mesh, and the runtime turns the lighting into that frame.
@@ -82,7 +90,7 @@ DOMAIN = "field"
 Y00 = 0.28209479177387814
 MAX_ARRAY_BYTES = 1 << 30  # the traced shells array; refuse a field larger than this
 MAX_RAYS = 1 << 34
-NORMAL_MODES = ("facing", "cosine", "sphere")
+NORMAL_MODES = ("linear", "facing", "cosine", "sphere")
 MODES = ("ratio", "max")
 
 ARRAYS = {
@@ -92,9 +100,13 @@ ARRAYS = {
     "prv_basis": ("(P, 2, n²)", "float32", "caster object frame (SH)"),
     "prv_weights": ("(6, N, N, P)", "float32", "caster object frame (cube-map directions)"),
     "occlusion": ("(K, 6, N, N, n²)", "float32", "caster object frame (directions and SH)"),
+    "mom_mean": ("(2, 3, n²)", "float32", "caster object frame (axes and SH)"),
+    "mom_basis": ("(PM, 2, 3, n²)", "float32", "caster object frame (axes and SH)"),
+    "mom_weights": ("(6, N, N, PM)", "float32", "caster object frame (cube-map directions)"),
+    "moments": ("(K, 6, N, N, 3, n²)", "float32", "caster object frame (directions, axes and SH)"),
 }
 METADATA_KEYS = ("order", "shells", "shell_u", "pca", "resolution", "samples", "center", "radius", "fit",
-                 "fit_error", "pca_error", "ao_fit_error", "directions", "layout", "estimator", "ray_backend",
+                 "fit_error", "pca_error", "mom_fit_error", "mom_pca_error", "ao_fit_error", "directions", "layout", "estimator", "ray_backend",
                  "rays", "triangles", "timings")
 
 FIELDS = (
@@ -240,6 +252,7 @@ class ShadowFieldBake(jobs.ChunkedJob):
         self._frames = _frames(-self.dirs)
         n2 = s.order * s.order
         self.occ = np.zeros((K, self.J, n2), dtype=np.float64)
+        self.mom = np.zeros((K, self.J, 3 * n2), dtype=np.float64)
         self.vis = np.zeros(self.J, dtype=np.float64)
         self.timings["prepare_s"] = time.perf_counter() - t0
 
@@ -256,7 +269,9 @@ class ShadowFieldBake(jobs.ChunkedJob):
         s = self.settings
         S, order = s.samples, s.order
         R = self._frames[a:b]  # (nj, 3, 3)
-        occ = np.zeros((s.shells, b - a, order * order))
+        n2 = order * order
+        occ = np.zeros((s.shells, b - a, n2))
+        mom = np.zeros((s.shells, b - a, 3 * n2))
         vis = np.zeros(b - a)
         for k, u in enumerate(self.shell_u):
             loc, w, wsolid = self._local[k]
@@ -268,16 +283,18 @@ class ShadowFieldBake(jobs.ChunkedJob):
             hit = self.engine.occluded(np.repeat(org, S, axis=0), dirs.reshape(-1, 3)).reshape(b - a, S)
             Y = sh.eval_basis(dirs.reshape(-1, 3), order).reshape(b - a, S, -1)
             occ[k] = (Y * (hit * w[None, :])[:, :, None]).sum(axis=1)
+            for ax in range(3):  # first moments: ∫ (1 − V) ω_a Y_i dω
+                mom[k, :, ax * n2:(ax + 1) * n2] = (Y * (hit * wsolid * dirs[:, :, ax])[:, :, None]).sum(axis=1)
             if k == s.shells - 1:  # u = 1: on the bounding sphere
                 vis[:] = hit.sum(axis=1) * (wsolid * Y00)
-        return occ, vis
+        return occ, mom, vis
 
     def passes(self):
         S, K = self.settings.samples, self.settings.shells
 
         def store(rng, out):
             a, b = rng
-            self.occ[:, a:b], self.vis[a:b] = out
+            self.occ[:, a:b], self.mom[:, a:b], self.vis[a:b] = out
 
         yield Pass("trace", self._chunks(), self._trace, store, cost=lambda r: (r[1] - r[0]) * K * S,
                    rays=lambda r: (r[1] - r[0]) * K * S)
@@ -289,17 +306,11 @@ class ShadowFieldBake(jobs.ChunkedJob):
         fit = fit_quadratic(self.shell_u, self.occ)  # (2, J, n²)
         ao = self.occ[:, :, 0] / (math.pi * Y00)  # (K, J) facing cosine-weighted AO per shell
         slope = fit_line(self.shell_u, ao)  # (J,)
-        X = fit.transpose(1, 0, 2).reshape(self.J, 2 * n2)
-        P = s.pca if s.pca > 0 else 2 * n2
-        if s.pca > 0:
-            mean, basis, weights = pca(X, P)
-        else:
-            mean, basis, weights = np.zeros(2 * n2), np.eye(2 * n2), X.copy()
-        recon = mean[None] + _fixed_dot(weights[:, None, :], basis.T[None, :, :])  # (J, 2n²)
-        model = _eval_quadratic(fit, self.shell_u)
-        scale = max(float(np.sqrt(np.mean(self.occ ** 2))), 1e-30)
-        fit_err = float(np.sqrt(np.mean((model - self.occ) ** 2)) / scale)
-        pca_err = float(np.sqrt(np.mean((recon - X) ** 2)) / max(float(np.sqrt(np.mean(X ** 2))), 1e-30))
+        mfit = fit_quadratic(self.shell_u, self.mom)  # (2, J, 3n²)
+        mean, basis, weights, fit_err, pca_err = _compress(fit, self.occ, self.shell_u, s.pca)
+        vmean, vbasis, vweights, vfit_err, vpca_err = _compress(mfit, self.mom, self.shell_u,
+                                                                moment_components(s.pca, s.order))
+        P, PV = len(basis), len(vbasis)
         ao_scale = max(float(np.sqrt(np.mean(ao ** 2))), 1e-30)
         ao_err = float(np.sqrt(np.mean((slope[None] * self.shell_u[:, None] - ao) ** 2)) / ao_scale)
         self.timings["fit_s"] = time.perf_counter() - t0
@@ -311,6 +322,10 @@ class ShadowFieldBake(jobs.ChunkedJob):
             "prv_basis": basis.reshape(P, 2, n2).astype(np.float32),
             "prv_weights": weights.reshape(6, N, N, P).astype(np.float32),
             "occlusion": self.occ.reshape(K, 6, N, N, n2).astype(np.float32),
+            "mom_mean": vmean.reshape(2, 3, n2).astype(np.float32),
+            "mom_basis": vbasis.reshape(PV, 2, 3, n2).astype(np.float32),
+            "mom_weights": vweights.reshape(6, N, N, PV).astype(np.float32),
+            "moments": self.mom.reshape(K, 6, N, N, 3, n2).astype(np.float32),
         }
         from .transfer import version
 
@@ -322,7 +337,8 @@ class ShadowFieldBake(jobs.ChunkedJob):
             "fit": "u = (radius/d)^2; occlusion(u, w) = a(w) u^2 + b(w) u with [a; b] = prv_mean + "
                    "sum_p prv_weights[w, p] prv_basis[p]; facing AO(u, w) = ao_slope(w) u; shadowed irradiance "
                    "of a receiver facing the centre = sum_l A_l L_l Y_l(n) - occlusion . L (object frame)",
-            "fit_error": fit_err, "pca_error": pca_err, "ao_fit_error": ao_err, "directions": self.J,
+            "fit_error": fit_err, "pca_error": pca_err, "mom_fit_error": vfit_err, "mom_pca_error": vpca_err,
+            "ao_fit_error": ao_err, "directions": self.J,
             "layout": "core.envmap cube6: faces +X,-X,+Y,-Y,+Z,-Z, (6, N, N), texel centres; direction from "
                       "the caster's centre to the receiver, caster object frame",
             "estimator": "per direction and shell, samples spherical-Fibonacci rays uniform over the cap of the "
@@ -357,6 +373,27 @@ def fit_quadratic(u: np.ndarray, y: np.ndarray) -> np.ndarray:
 def _eval_quadratic(ab: np.ndarray, u: np.ndarray) -> np.ndarray:
     u = np.asarray(u, dtype=np.float64).reshape((-1,) + (1,) * (ab.ndim - 1))
     return ab[0][None] * u * u + ab[1][None] * u
+
+
+def _compress(fit: np.ndarray, shells: np.ndarray, u: np.ndarray, components: int):
+    """PCA of the per-direction fits ``(2, J, D)`` → ``(mean (2D,), basis (P, 2D), weights (J, P),
+    fit error, PCA error)``; errors are relative RMS (fit vs shells, PCA vs the full fit)."""
+    J, D = fit.shape[1], fit.shape[2]
+    X = fit.transpose(1, 0, 2).reshape(J, 2 * D)
+    if components > 0:
+        mean, basis, weights = pca(X, min(components, 2 * D))
+    else:
+        mean, basis, weights = np.zeros(2 * D), np.eye(2 * D), X.copy()
+    recon = mean[None] + _fixed_dot(weights[:, None, :], basis.T[None, :, :])  # (J, 2D)
+    model = _eval_quadratic(fit, u)
+    fit_err = float(np.sqrt(np.mean((model - shells) ** 2)) / max(float(np.sqrt(np.mean(shells ** 2))), 1e-30))
+    pca_err = float(np.sqrt(np.mean((recon - X) ** 2)) / max(float(np.sqrt(np.mean(X ** 2))), 1e-30))
+    return mean, basis, weights, fit_err, pca_err
+
+
+def moment_components(pca: int, order: int) -> int:
+    """PCA vectors of the moment field: ``3 × pca`` (three vectors per direction), at most 6n²."""
+    return 0 if pca <= 0 else min(6 * order * order, 3 * pca)
 
 
 def fit_line(u: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -436,23 +473,30 @@ class ShadowField:
     prv_basis: np.ndarray  # (P, 2, n²)
     prv_weights: np.ndarray  # (6, N, N, P)
     metadata: dict
+    mom_mean: np.ndarray | None = None  # (2, 3, n²)
+    mom_basis: np.ndarray | None = None  # (PM, 2, 3, n²)
+    mom_weights: np.ndarray | None = None  # (6, N, N, PM)
     occlusion: np.ndarray | None = None
+    moments: np.ndarray | None = None
 
     @classmethod
     def from_result(cls, res: ShadowFieldResult) -> "ShadowField":
         a, m = res.arrays[res.name], res.metadata
         return cls(int(m["order"]), np.array(m["center"]), float(m["radius"]), a["ao_slope"], a["ao_visibility"],
-                   a["prv_mean"], a["prv_basis"], a["prv_weights"], dict(m, name=res.name), a["occlusion"])
+                   a["prv_mean"], a["prv_basis"], a["prv_weights"], dict(m, name=res.name), a["mom_mean"],
+                   a["mom_basis"], a["mom_weights"], a["occlusion"], a["moments"])
 
     def save(self, path, with_shells: bool = True) -> None:
         """Write an npz (atomically, :mod:`core.fileio`): the arrays and ``metadata`` (JSON)."""
         import json
 
         arrays = {"ao_slope": self.ao_slope, "ao_visibility": self.ao_visibility, "prv_mean": self.prv_mean,
-                  "prv_basis": self.prv_basis, "prv_weights": self.prv_weights,
+                  "prv_basis": self.prv_basis, "prv_weights": self.prv_weights, "mom_mean": self.mom_mean,
+                  "mom_basis": self.mom_basis, "mom_weights": self.mom_weights,
                   "metadata": np.array(json.dumps(self.metadata))}
         if with_shells and self.occlusion is not None:
             arrays["occlusion"] = self.occlusion
+            arrays["moments"] = self.moments
         with fileio.atomic_path(path) as tmp:
             np.savez(tmp, **arrays)
 
@@ -476,16 +520,23 @@ class ShadowField:
             if m.get("convention", {}).get("name") != sh.CONVENTION_NAME:
                 raise ValueError(f"{path}: SH convention {m.get('convention')!r} is not {sh.CONVENTION_NAME}")
             arr = {k: data[k] for k in data.files if k != "metadata"}
+        missing = [k for k in ARRAYS if k not in arr and k not in ("occlusion", "moments")]
+        if missing:
+            raise ValueError(f"{path}: shadow field without {', '.join(missing)} (a damaged or older file; re-bake)")
         return cls(int(m["order"]), np.array(m["center"], dtype=np.float64), float(m["radius"]), arr["ao_slope"],
                    arr["ao_visibility"], arr["prv_mean"], arr["prv_basis"], arr["prv_weights"], m,
-                   arr.get("occlusion"))
+                   arr["mom_mean"], arr["mom_basis"], arr["mom_weights"], arr.get("occlusion"), arr.get("moments"))
 
     # -- lookups (object frame) --------------------------------------------------------------
-    def coefficients(self, dirs) -> np.ndarray:
-        """``(M, 2, n²)`` float64 quadratic coefficients ``[a, b]`` at object-frame directions."""
-        w = cube_lookup(self.prv_weights, dirs)  # (M, P)
-        basis = self.prv_basis.astype(np.float64)
-        out = np.broadcast_to(self.prv_mean.astype(np.float64), (len(w),) + self.prv_mean.shape).copy()
+    def coefficients(self, dirs, which: str = "prv") -> np.ndarray:
+        """``(M, 2, D)`` float64 quadratic coefficients ``[a, b]`` at object-frame directions of
+        the occlusion transfer (``which="prv"``, D = n²) or the moments (``"mom"``, D = 3n²)."""
+        mean, basis, weights = ((self.prv_mean, self.prv_basis, self.prv_weights) if which == "prv"
+                                else (self.mom_mean, self.mom_basis, self.mom_weights))
+        mean, basis = mean.reshape(2, -1), basis.reshape(len(basis), 2, -1)
+        w = cube_lookup(weights, dirs)  # (M, P)
+        basis = basis.astype(np.float64)
+        out = np.broadcast_to(mean.astype(np.float64), (len(w),) + mean.shape).copy()
         for p in range(basis.shape[0]):
             out += w[:, p, None, None] * basis[p][None]
         return out
@@ -496,6 +547,14 @@ class ShadowField:
         ab = self.coefficients(dirs)
         u = np.clip(np.asarray(u, dtype=np.float64), 0.0, 1.0)[:, None]
         return ab[:, 0] * u * u + ab[:, 1] * u
+
+    def moment_vectors(self, dirs, u) -> np.ndarray:
+        """``(M, 3, n²)`` first moments ``∫ (1 − V) ω_a Y_i dω`` (object frame) seen from ``(dir, u)``:
+        the lost irradiance of a receiver of normal n is ``Σ_a n_a moments[a]·L`` while the caster
+        stays above its horizon."""
+        ab = self.coefficients(dirs, "mom")
+        u = np.clip(np.asarray(u, dtype=np.float64), 0.0, 1.0)[:, None]
+        return (ab[:, 0] * u * u + ab[:, 1] * u).reshape(len(ab), 3, -1)
 
     def ambient_occlusion(self, dirs, u) -> np.ndarray:
         """``(M,)`` cosine-weighted AO of a receiver facing the centre (the AO field), in 0..1."""
@@ -579,7 +638,7 @@ class Caster:
 
 
 def caster_attenuation(caster: Caster, lighting, points, normals=None, mode: str = "ratio",
-                       normal_mode: str = "sphere") -> np.ndarray:
+                       normal_mode: str = "linear") -> np.ndarray:
     """``(M, C)`` in 0..1: how much one caster leaves of each receiver's irradiance.
 
     lighting : (n², C) world radiance SH (truncated/padded to the field's order).
@@ -587,7 +646,9 @@ def caster_attenuation(caster: Caster, lighting, points, normals=None, mode: str
     receiver faces the caster, the notes' basic form).
     mode : ``"ratio"`` = shadowed / unshadowed irradiance of the receiver; ``"max"`` =
     1 − occluded / (largest unshadowed irradiance of any normal).
-    normal_mode : ``"facing"`` (the field as baked: the receiver is taken to face the caster),
+    normal_mode : ``"linear"`` (default: the moment vectors dotted with the receiver's normal,
+    exact while the caster is above the receiver's horizon; where it crosses it, plus the
+    equivalent sphere's below-horizon share), ``"facing"`` (the field as baked: the receiver is taken to face the caster),
     ``"cosine"`` (occluded irradiance × max(cos β, 0), β between the normal and the direction to
     the caster: the notes' modulation for horizontal/vertical receivers) or ``"sphere"`` (the
     caster as the sphere of the same facing AO, clipped at the receiver's horizon:
@@ -634,6 +695,18 @@ def caster_attenuation(caster: Caster, lighting, points, normals=None, mode: str
             s2 = np.clip(O[:, 0] / (math.pi * Y00), 1e-9, 1.0)  # sin² of the equivalent sphere
             g = sphere_cosine_factor(cb, s2)
     lost = np.maximum(g[:, None] * occ, 0.0)
+    if normals is not None and normal_mode == "linear":
+        # ∫ (1 − V) L (n·ω) dω = Σ_a n_a moments_a · L: exact (to the fits) while the caster's cap
+        # is above the horizon, where max(n·ω, 0) = n·ω. Where it crosses the horizon the signed
+        # integral counts the part below negatively; the equivalent sphere's clipped − signed
+        # difference (g − cos β ≥ 0, zero above the horizon) times the facing loss adds it back,
+        # which is exact for a sphere under uniform light and continuous everywhere.
+        T = f.moment_vectors(omega_o, u)  # (M, 3, n²) object frame
+        n_o = _fixed_dot(nrm[:, None, :], Rw.T[None, :, :])
+        lin = np.zeros_like(occ)
+        for a in range(3):
+            lin += n_o[:, a:a + 1] * _fixed_dot(T[:, a, None, :], L_obj.T[None, :, :])
+        lost = np.maximum(lin + (g - cb)[:, None] * occ, 0.0)
     if mode == "ratio":
         with np.errstate(divide="ignore", invalid="ignore"):
             att = np.where(unsh > 1e-12, 1.0 - lost / np.where(unsh > 1e-12, unsh, 1.0), 1.0)
@@ -653,7 +726,7 @@ def combine(attenuations) -> np.ndarray:
     return out
 
 
-def attenuation(casters, lighting, points, normals=None, mode: str = "ratio", normal_mode: str = "sphere"):
+def attenuation(casters, lighting, points, normals=None, mode: str = "ratio", normal_mode: str = "linear"):
     """``(M, C)``: the product of :func:`caster_attenuation` over ``casters`` (a list of :class:`Caster`)."""
     if isinstance(casters, Caster):
         casters = [casters]
