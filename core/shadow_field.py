@@ -431,31 +431,42 @@ def pca(X: np.ndarray, components: int):
     return mean, basis, weights
 
 
-def _jacobi_eigh(A: np.ndarray, sweeps: int = 30):
-    """Eigenvalues and eigenvectors (columns) of a symmetric matrix by cyclic Jacobi."""
+def _jacobi_eigh(A: np.ndarray, sweeps: int = 40):
+    """Eigenvalues and eigenvectors (columns) of a symmetric matrix by parallel cyclic Jacobi:
+    each round turns n/2 disjoint index pairs at once (a round-robin tournament, so a sweep of
+    n − 1 rounds meets every pair once), with elementwise numpy only — the same bits on any CPU."""
     A = np.array(A, dtype=np.float64)
     n = len(A)
     V = np.eye(n)
+    if n < 2:
+        return np.diag(A).copy(), V
+    m = n + (n % 2)  # an odd size plays with a dummy index that never turns
+    players = list(range(m))
+    rounds = []
+    for _ in range(m - 1):
+        pairs = [(players[i], players[m - 1 - i]) for i in range(m // 2)]
+        pairs = [(min(a, b), max(a, b)) for a, b in pairs if a < n and b < n]
+        rounds.append((np.array([a for a, _ in pairs]), np.array([b for _, b in pairs])))
+        players = [players[0]] + [players[-1]] + players[1:-1]
     scale = max(float(np.abs(A).max()), 1e-300)
     for _ in range(sweeps):
-        off = float(np.sqrt(np.sum(np.triu(A, 1) ** 2)))
-        if off <= 1e-15 * scale:
+        if float(np.sqrt(np.sum(np.triu(A, 1) ** 2))) <= 1e-15 * scale:
             break
-        for p in range(n - 1):
-            for q in range(p + 1, n):
-                apq = A[p, q]
-                if abs(apq) <= 1e-300:
-                    continue
-                theta = (A[q, q] - A[p, p]) / (2.0 * apq)
-                t = math.copysign(1.0, theta) / (abs(theta) + math.sqrt(theta * theta + 1.0))
-                c = 1.0 / math.sqrt(t * t + 1.0)
-                sn = t * c
-                ap, aq = A[:, p].copy(), A[:, q].copy()
-                A[:, p], A[:, q] = c * ap - sn * aq, sn * ap + c * aq
-                ap, aq = A[p, :].copy(), A[q, :].copy()
-                A[p, :], A[q, :] = c * ap - sn * aq, sn * ap + c * aq
-                vp, vq = V[:, p].copy(), V[:, q].copy()
-                V[:, p], V[:, q] = c * vp - sn * vq, sn * vp + c * vq
+        for p, q in rounds:
+            apq = A[p, q]
+            live = np.abs(apq) > 1e-300
+            safe = np.where(live, apq, 1.0)
+            theta = (A[q, q] - A[p, p]) / (2.0 * safe)
+            t = np.where(theta >= 0, 1.0, -1.0) / (np.abs(theta) + np.sqrt(theta * theta + 1.0))
+            c = np.where(live, 1.0 / np.sqrt(t * t + 1.0), 1.0)
+            sn = np.where(live, t * c, 0.0)
+            # columns, then rows: A ← Jᵀ A J with J the product of the disjoint rotations
+            ap, aq = A[:, p].copy(), A[:, q].copy()
+            A[:, p], A[:, q] = c * ap - sn * aq, sn * ap + c * aq
+            ap, aq = A[p, :].copy(), A[q, :].copy()
+            A[p, :], A[q, :] = c[:, None] * ap - sn[:, None] * aq, sn[:, None] * ap + c[:, None] * aq
+            vp, vq = V[:, p].copy(), V[:, q].copy()
+            V[:, p], V[:, q] = c * vp - sn * vq, sn * vp + c * vq
     return np.diag(A).copy(), V
 
 

@@ -159,7 +159,7 @@ def test_walls_and_slopes_beside_a_box_match_the_traced_shadow(box, normal):
     ref = traced(v @ R.T + pos, f, L, pts, nrm)
     a = sf.attenuation(sf.Caster(field, pos, R), L, pts, nrm)
     print(normal, np.abs(a - ref).max(axis=1).round(4), ref[:, 0].round(3))
-    assert np.abs(a - ref).max() < 0.08, (a[:, 0], ref[:, 0])
+    assert np.abs(a - ref).max() < 0.04, (a[:, 0], ref[:, 0])  # measured <= 0.014
     assert ref[:, 0].min() < 0.85  # the case casts a strong shadow
 
 
@@ -273,3 +273,14 @@ def test_cli_bakes_and_attenuates_like_the_api(tmp_path):
     assert (tmp_path / "a.json").read_bytes() == before
     r = _cli("shadowfield", str(mesh), "--out", str(tmp_path / "no" / "S.npz"))
     assert r.returncode == 2 and "--out" in r.stderr and "folder does not exist" in r.stderr
+
+
+def test_pca_is_lapack_accurate_and_reconstructs():
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(500, 7)) @ rng.normal(size=(7, 32)) + rng.normal(size=32)  # rank 7 + mean
+    mean, basis, w = sf.pca(X, 7)
+    assert np.abs(basis @ basis.T - np.eye(7)).max() < 1e-12
+    assert np.abs(mean + w @ basis - X).max() < 1e-9 * np.abs(X).max()
+    C = np.cov((X - mean).T, bias=True) * len(X)
+    top = np.sort(np.linalg.eigvalsh(C))[::-1][:7]
+    assert np.allclose(np.sort(np.sum(w * w, axis=0))[::-1], top, rtol=1e-10)
