@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from core import sampling, sh, sh_lights
+from core import sampling, sh, sh_lights, sh_ops
 from core import shadow_field as sf
 from core.raytrace import RayEngine
 from tests.core.meshes import sphere
@@ -65,8 +65,14 @@ def traced(v_world, f, light, points, normals, samples=2048):
     return np.array(out)
 
 
+def _sun(direction, sky=0.3, colour=(1.0, 0.9, 0.8)):
+    """Sky + a sun (0.4 rad cone), Hanning-windowed so the order-4 radiance is positive everywhere
+    (≥ 0.23): the traced reference and the SH integrals then see the same lighting."""
+    return sh_ops.window(sky * sh_lights.constant(ORDER) + sh_lights.cone(direction, 0.4, ORDER, colour), "hanning")
+
+
 def _light():
-    return 0.3 * sh_lights.constant(ORDER) + sh_lights.cone([0.3, 0.2, 1.0], 0.4, ORDER, (1.0, 0.9, 0.8))
+    return _sun([0.3, 0.2, 1.0])
 
 
 # ------------------------------------------------------------------------------- fits, AO
@@ -136,7 +142,7 @@ def test_ground_under_a_ball_matches_the_traced_shadow(ball, height):
     c = sf.Caster(field, np.array([0.0, 0.0, height]))
     err = {m: np.abs(sf.attenuation(c, L, GROUND, up, normal_mode=m) - ref).max() for m in sf.NORMAL_MODES}
     print(height, {m: round(float(e), 4) for m, e in err.items()})
-    # measured (docs/shadows.md): linear 0.031 / 0.013 / 0.019 / 0.006, cosine 0.18 at touching
+    # measured (docs/shadows.md): linear 0.017 / 0.014 / 0.009 / 0.002, cosine 0.10 at touching
     assert err["linear"] < 0.05 and err["cosine"] < 0.2 and err["sphere"] < 0.2, err
     # the receiver's normal matters: taking every receiver as facing the ball is worse
     assert err["linear"] < err["facing"], err
@@ -151,7 +157,7 @@ def test_walls_and_slopes_beside_a_box_match_the_traced_shadow(box, normal):
     v, f, _, field = box
     n = np.array(normal) / np.linalg.norm(normal)
     # sky and a sun on the caster's side, above the receiver's horizon
-    L = 0.5 * sh_lights.constant(ORDER) + sh_lights.cone(n + [0.2, 0.1, 0.5], 0.4, ORDER, (1.0, 0.9, 0.8))
+    L = _sun(n + [0.2, 0.1, 0.5], sky=0.5)
     R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # 90° about +Z
     pos = np.array([0.3, 0.2, 1.0])
     pts = pos - n * np.array([[1.6], [2.2], [3.5], [6.0]]) + np.array([[0, 0.3, 0.2]])
