@@ -290,3 +290,23 @@ def test_pca_is_lapack_accurate_and_reconstructs():
     C = np.cov((X - mean).T, bias=True) * len(X)
     top = np.sort(np.linalg.eigvalsh(C))[::-1][:7]
     assert np.allclose(np.sort(np.sum(w * w, axis=0))[::-1], top, rtol=1e-10)
+
+
+def test_exr_images_and_sidecar_round_trip(tmp_path, box):
+    from core import shadow_field_exr
+
+    _, _, res, field = box
+    files = shadow_field_exr.write_images(tmp_path / "out", "case", field)
+    assert "case.shadow.json" in files and "case.shadow_ao.exr" in files
+    assert len([f for f in files if "_prv_" in f]) == 4 and len([f for f in files if "_mom_" in f]) == 12
+    back = shadow_field_exr.read_images(tmp_path / "out", "case")
+    for k in ("ao_slope", "ao_visibility", "prv_mean", "prv_basis", "prv_weights", "mom_mean", "mom_basis",
+              "mom_weights"):
+        assert np.array_equal(getattr(back, k), getattr(field, k)), k
+    L, pts = _light(), GROUND + [0, 0, 0.0]
+    up = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    c = np.array([0.2, 0.1, 1.4])
+    assert np.array_equal(sf.attenuation(sf.Caster(back, c), L, pts, up), sf.attenuation(sf.Caster(field, c), L, pts, up))
+    (tmp_path / "out" / "case.shadow_mom_3.exr").unlink()
+    with pytest.raises(ValueError, match="image missing"):
+        shadow_field_exr.read_images(tmp_path / "out", "case")
