@@ -149,6 +149,8 @@ def effective_role(obj, selected: bool, receivers: set | None = None) -> str | N
         return None
     if getattr(getattr(obj, "prt_probe", None), "mode", "NONE") != "NONE":
         return None  # lit by a probe volume: a moving object, no part of any static bake
+    if getattr(obj, "prt_shadow_caster", False):
+        return None  # a shadow caster moves: its field darkens the scene instead (docs/shadows.md)
     if role == "AUTO":
         is_rx = (obj.name in receivers) if receivers is not None else selected
         return "receiver" if is_rx else "reflector"

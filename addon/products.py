@@ -24,6 +24,10 @@ from .storage.volume_images import VolumeWriter
 
 DEFAULT_KIND = "sh_transfer"
 
+# Product folders (addon/products/<kind>/) beside this module until the registry itself becomes
+# that package: a module with __path__ imports submodules like a package (issue 19).
+__path__ = [__file__[:-3]]  # noqa: E305
+
 
 @dataclasses.dataclass(frozen=True)
 class BlenderProduct:
@@ -218,7 +222,7 @@ PRODUCTS = {p.kind: p for p in (TRANSFER, VOLUME, LDPRT, TEXEL)}
 
 # Core products without a Blender side yet (kind -> what it lacks). tests/blender/test_products.py
 # expects exactly these to lack one: adding a product's Blender side means removing it here.
-PENDING = {"shadow_field": "issue 19: bake operator, EXR storage and EEVEE preview still to come"}
+PENDING = {"shadow_field": "issue 19: the EEVEE preview, the exporter and the registry writer are still to come"}
 
 
 def get(kind: str = DEFAULT_KIND) -> BlenderProduct:

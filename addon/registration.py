@@ -2,9 +2,11 @@
 from .. import operators, panels
 from . import cli, handlers, lighting, preferences, preview, props, volume_props
 from .preview import probe_lit
+from .products import shadow_field
 
 # Modules with register()/unregister(), registered in this order, unregistered reversed.
-_modules = (preferences, props, volume_props, lighting, preview, operators, panels, cli, handlers, probe_lit)
+_modules = (preferences, props, volume_props, shadow_field, lighting, preview, operators, panels, cli, handlers,
+            probe_lit)
 
 
 def register():

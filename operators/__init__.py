@@ -2,6 +2,7 @@
 import bpy
 
 from .bake_texels import PRT_OT_bake_texels
+from .bake_shadow_field import PRT_OT_bake_shadow_field
 from .bake_transfer import PRT_OT_bake_transfer
 from .bake_volume import PRT_OT_bake_volume
 from .clear import PRT_OT_clear
@@ -25,6 +26,7 @@ classes = (
     PRT_OT_setup_probe_lit,
     PRT_OT_remove_probe_lit,
     PRT_OT_bake_texels,
+    PRT_OT_bake_shadow_field,
 )
 
 

@@ -1,0 +1,58 @@
+"""``prt.bake_shadow_field`` (addon/products/shadow_field/): the stored EXR images and sidecar
+give back exactly the core's field of the caster's object-space mesh, a re-bake replaces the
+images, the caster leaves the static bakes, bad input is refused with the reason."""
+import bpy
+import numpy as np
+import pytest
+
+from tests.blender import scenes
+
+SETTINGS = dict(order=3, shells=4, pca=8, resolution=4, samples=32)
+
+
+def _addon_mod(addon, name):
+    import importlib
+
+    return importlib.import_module(f"{addon.__name__}.{name}")
+
+
+def test_bake_stores_the_core_field_and_marks_the_caster_dynamic(clean_scene, addon):
+    plane = scenes.add_grid("Ground", size=6.0)
+    ball = scenes.add_sphere("Ball", radius=0.5, location=(0.3, 0.0, 1.2))
+    ball.rotation_euler = (0.0, 0.0, 0.7)
+    ball.scale = (1.5, 1.5, 1.5)  # object space is baked: the transform is the runtime's business
+    assert bpy.ops.prt.bake_shadow_field(objects="Ball", **SETTINGS) == {"FINISHED"}
+    assert ball.prt_shadow_caster and not plane.prt_shadow_caster
+    st = _addon_mod(addon, "addon.products.shadow_field.storage")
+    run = _addon_mod(addon, "addon.products.shadow_field.runner")
+    core_sf = _addon_mod(addon, "core.shadow_field")
+    field = st.read(ball)
+    v, f = run.object_mesh(ball, bpy.context.evaluated_depsgraph_get())
+    want = core_sf.ShadowField.from_result(core_sf.bake(v, f, core_sf.ShadowFieldSettings(**SETTINGS)))
+    for k in ("ao_slope", "prv_mean", "prv_basis", "prv_weights", "mom_basis", "mom_weights"):
+        assert np.array_equal(getattr(field, k), getattr(want, k)), k
+    images = [i for i in bpy.data.images if i.name.startswith("PRT Shadow Ball")]
+    assert len(images) == 1 + 2 + 6 and all(i.packed_file is not None and i.colorspace_settings.is_data
+                                            for i in images)
+    # a re-bake replaces the images instead of piling up copies
+    assert bpy.ops.prt.bake_shadow_field(objects="Ball", **SETTINGS) == {"FINISHED"}
+    assert len([i for i in bpy.data.images if i.name.startswith("PRT Shadow Ball")]) == 9
+    # the caster is dynamic: no part of the ground's static bake
+    ext = _addon_mod(addon, "addon.extract")
+    assert ext.effective_role(ball, selected=False) is None
+    assert ext.effective_role(plane, selected=True) == "receiver"
+
+
+def test_bad_input_is_refused_with_the_reason(clean_scene, addon):
+    scenes.add_grid("Ground")
+    bpy.ops.object.empty_add()
+    bpy.context.object.name = "Empty"
+    with pytest.raises(RuntimeError, match="not a mesh"):
+        bpy.ops.prt.bake_shadow_field(objects="Empty", **SETTINGS)
+    with pytest.raises(RuntimeError, match="No object named"):
+        bpy.ops.prt.bake_shadow_field(objects="Nope", **SETTINGS)
+    with pytest.raises(RuntimeError, match="pca 40 exceeds"):
+        bpy.ops.prt.bake_shadow_field(objects="Ground", order=4, pca=40)
+    with pytest.raises(RuntimeError, match="Save the .blend first"):
+        bpy.ops.prt.bake_shadow_field(objects="Ground", storage="FILE", **SETTINGS)
+    assert not any(i.name.startswith("PRT Shadow") for i in bpy.data.images)
