@@ -52,6 +52,9 @@ class PRT_OT_bake_shadow_field(modal.BakeModalMixin, bpy.types.Operator):
     def finish(self, context, r):
         written = r.finish()
         self._report_log(r.log)
+        from ..addon.products.shadow_field import preview
+
+        preview.attach_all(context.scene)  # every previewed receiver darkens under the casters
         dt = time.perf_counter() - r.t0
         self.report({"INFO"}, f"Baked the shadow field of {', '.join(written)} (order {r.settings['order']}, "
                               f"{r.settings['shells']} shells, PCA {r.settings['pca']}) in {dt:.1f} s ({r.storage})")

@@ -102,6 +102,9 @@ def setup(obj, scene, log=None, kind: str | None = None) -> str:
 
     materials.assign(obj, lambda i, n, original: materials.build(
         obj, i, n, original, method, add_source, settings.keep_original, settings.mix))
+    from ..products.shadow_field import preview as shadow_preview
+
+    shadow_preview.attach_to(obj, scene)  # darkened under every shadow caster (docs/shadows.md)
     pv = obj.prt_preview
     if method == "NODES" and getattr(group, "world_frame", False):
         from .. import lighting
