@@ -21,6 +21,7 @@ import time
 import bpy
 
 from . import engines, extract, runner, texel_cli, volume_cli
+from .products.shadow_field import cli as shadow_cli
 from ..core import fileio
 
 PROG = "blender -c prt_bake"
@@ -119,6 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "(implies --preview; the file's render settings are left as they were)")
     volume_cli.add_arguments(p)
     texel_cli.add_arguments(p)
+    shadow_cli.add_arguments(p)
     return p
 
 
@@ -225,6 +227,7 @@ def _bake(argv, stop, temps) -> int:
             return EXIT_FAIL
     try:
         vplan = volume_cli.prepare(args, context)  # --volume / --probe-lit checked before any bake
+        casters = shadow_cli.prepare(args, context)  # --shadow-caster: marked dynamic before the bake
     except ValueError as ex:
         _err(str(ex))
         return EXIT_FAIL
@@ -238,7 +241,8 @@ def _bake(argv, stop, temps) -> int:
         sel = [o.name for o in context.view_layer.objects
                if o.type == "MESH" and o.select_get() and o.visible_get()]
         if not sel:
-            receivers = [o.name for o in extract_visible(context.view_layer) if o not in vplan.probe_lit]
+            receivers = [o.name for o in extract_visible(context.view_layer)
+                         if o not in vplan.probe_lit and o.name not in casters]
             _info("nothing selected in the file: baking every mesh that renders")
     settings = runner.settings_from_scene(scene, order=args.order, samples=args.samples,
                                           bounces=args.bounces, mode=mode, sampling=args.sampling,
@@ -284,6 +288,12 @@ def _bake(argv, stop, temps) -> int:
             return EXIT_FAIL
         _info(f"baked volume {vplan.volume.name}")
         stop.check()
+    try:
+        extra += shadow_cli.bake(casters, args, context, lambda r: _run(r, stop), _info)
+    except ValueError as ex:
+        _err(str(ex))
+        return EXIT_FAIL
+    stop.check()
     if args.preview or args.render:
         try:
             with _kept_selection(context.view_layer):
