@@ -690,7 +690,9 @@ def caster_attenuation(caster: Caster, lighting, points, normals=None, mode: str
     omega_o = _fixed_dot(omega_w[:, None, :], Rw.T[None, :, :])  # Rᵀ ω: object frame
     u = np.minimum((f.radius * s / d_safe) ** 2, 1.0)
     O = f.occlusion_vector(omega_o, u)  # (M, n²) object frame
-    L_obj = sh_rotate.rotate(Lf, Rw.T)  # lighting in the caster's object frame
+    # lighting in the caster's object frame (explicit sums: no BLAS rounding in the result)
+    D = sh_rotate.rotation_matrix(Rw.T, f.order)
+    L_obj = _fixed_dot(D[:, None, :], Lf.T[None, :, :])  # (n², C)
     occ = _fixed_dot(O[:, None, :], L_obj.T[None, :, :])  # (M, C): facing receiver's lost irradiance
     to_caster = -omega_w
     if normals is None or normal_mode == "facing":
