@@ -222,7 +222,7 @@ PRODUCTS = {p.kind: p for p in (TRANSFER, VOLUME, LDPRT, TEXEL)}
 
 # Core products without a Blender side yet (kind -> what it lacks). tests/blender/test_products.py
 # expects exactly these to lack one: adding a product's Blender side means removing it here.
-PENDING = {"shadow_field": "issue 19: the EEVEE preview, the exporter and the registry writer are still to come"}
+PENDING = {"shadow_field": "issue 19: the registry entry (a writer with staleness and clear, a GROUPS preview group, an exporter); the bake, storage and AO-field preview live in addon/products/shadow_field/"}
 
 
 def get(kind: str = DEFAULT_KIND) -> BlenderProduct:
