@@ -69,6 +69,7 @@ def draw_bake_buttons(layout, context):
     row.enabled = not running
     row.operator("prt.fit_ldprt", icon="NORMALS_VERTEX_FACE")   # LDPRT lobes from the transfer
     row.operator("prt.bake_texels", icon="TEXTURE")             # into images over a UV map (F9: options)
+    layout.operator("prt.bake_shadow_field", icon="MOD_SHRINKWRAP")  # selected movers shadow the scene
     if not running:
         draw_bake_report(layout, context)
 
