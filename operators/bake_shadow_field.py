@@ -10,8 +10,9 @@ import time
 
 import bpy
 
-from ..addon import modal
+from ..addon import modal, settings_props
 from ..addon.products.shadow_field import runner as sf_runner
+from ..core import shadow_field as core_sf
 from . import common
 
 
@@ -25,11 +26,6 @@ class PRT_OT_bake_shadow_field(modal.BakeModalMixin, bpy.types.Operator):
     objects: bpy.props.StringProperty(
         name="Casters", default="", options={"SKIP_SAVE"},
         description="Comma-separated names of the caster objects (empty: the selected meshes)")
-    order: bpy.props.IntProperty(name="Order", default=4, min=1, max=8)
-    shells: bpy.props.IntProperty(name="Shells", default=8, min=2, max=64)
-    pca: bpy.props.IntProperty(name="PCA Vectors", default=16, min=0, max=128)
-    resolution: bpy.props.IntProperty(name="Resolution", default=16, min=2, max=128)
-    samples: bpy.props.IntProperty(name="Samples", default=256, min=1, max=65536)
     storage: bpy.props.EnumProperty(name="Storage", default="PACKED",
                                     items=(("PACKED", "Packed", "EXR images packed into the .blend"),
                                            ("FILE", "File", "EXR images and a JSON sidecar in //prt_shadow/")))
@@ -44,8 +40,7 @@ class PRT_OT_bake_shadow_field(modal.BakeModalMixin, bpy.types.Operator):
         return [o for o in context.selected_objects if o.type == "MESH"]
 
     def make_runner(self, context):
-        settings = {"order": self.order, "shells": self.shells, "pca": self.pca, "resolution": self.resolution,
-                    "samples": self.samples}
+        settings = settings_props.values(self, core_sf.FIELDS)
         return sf_runner.ShadowFieldRunner(context, self._casters(context), settings,
                                            storage_mode=self.storage.lower())
 
@@ -59,3 +54,7 @@ class PRT_OT_bake_shadow_field(modal.BakeModalMixin, bpy.types.Operator):
         self.report({"INFO"}, f"Baked the shadow field of {', '.join(written)} (order {r.settings['order']}, "
                               f"{r.settings['shells']} shells, PCA {r.settings['pca']}) in {dt:.1f} s ({r.storage})")
         return {"FINISHED"}
+
+
+# order, shells, pca, resolution, samples: from the product's one settings table
+PRT_OT_bake_shadow_field.__annotations__.update(settings_props.annotations(core_sf.FIELDS))

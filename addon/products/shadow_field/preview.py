@@ -209,15 +209,12 @@ def attach_all(scene) -> int:
     """Rebuild every caster's group and attach the set to every preview material of the
     scene's other objects. Returns the number of materials changed."""
     cs = casters(scene)
-    groups = [g for g in (caster_group(o) for o in cs) if g is not None]
     names = {o.name for o in cs}
-    count = 0
-    for obj in scene.objects:
-        if obj.name in names:
-            continue
-        for mat in materials.preview_materials(obj):
-            count += attach(mat, groups)
-    return count
+    mats = [m for obj in scene.objects if obj.name not in names for m in materials.preview_materials(obj)]
+    if not mats:  # nothing previewed yet: the groups are built when a preview is set up
+        return 0
+    groups = [g for g in (caster_group(o) for o in cs) if g is not None]
+    return sum(attach(m, groups) for m in mats)
 
 
 def _group_for(obj):
