@@ -56,3 +56,20 @@ def test_bad_input_is_refused_with_the_reason(clean_scene, addon):
     with pytest.raises(RuntimeError, match="Save the .blend first"):
         bpy.ops.prt.bake_shadow_field(objects="Ground", storage="FILE", **SETTINGS)
     assert not any(i.name.startswith("PRT Shadow") for i in bpy.data.images)
+
+
+def test_cancel_between_chunks_writes_nothing(clean_scene, addon):
+    """Esc (the modal driver's cancel) between chunks: no image, no metadata, no caster flag."""
+    scenes.add_grid("Ground")
+    ball = scenes.add_sphere("Ball", radius=0.5, location=(0, 0, 1.2))
+    run = _addon_mod(addon, "addon.products.shadow_field.runner")
+    r = run.ShadowFieldRunner(bpy.context, ["Ball"], dict(SETTINGS, chunk_rays=256, workers=1))
+    for _ in range(3):
+        assert r.step() is not None
+    assert 0.0 < r.fraction < 1.0 and "trace" in r.status_text()
+    r.cancel()
+    assert r.step() is None and not r.done
+    with pytest.raises(RuntimeError, match="not completed"):
+        r.finish()
+    assert not ball.prt_shadow_caster and "prt_bake" not in ball
+    assert not any(i.name.startswith("PRT Shadow") for i in bpy.data.images)
