@@ -88,7 +88,7 @@ LABEL = "PRT shadow field"
 DOMAIN = "field"
 
 Y00 = 0.28209479177387814
-MAX_ARRAY_BYTES = 1 << 30  # the traced shells array; refuse a field larger than this
+MAX_ARRAY_BYTES = 1 << 31  # the traced shells while baking; refuse a field larger than this
 MAX_RAYS = 1 << 34
 NORMAL_MODES = ("linear", "facing", "cosine", "sphere")
 MODES = ("ratio", "max")
@@ -150,7 +150,9 @@ class ShadowFieldSettings:
         if self.pca > n2:
             raise ValueError(f"pca {self.pca} exceeds the {n2} numbers per direction at order {self.order} "
                              f"(2·order²); use --pca {n2} or fewer (0: no compression)")
-        nbytes = self.shells * 6 * self.resolution ** 2 * self.order ** 2 * 4
+        # the traced shells: occlusion + 3 moments per coefficient, float64 while baking and
+        # float32 in the result: 4 × (8 + 4) bytes per shell, direction and coefficient
+        nbytes = self.shells * 6 * self.resolution ** 2 * self.order ** 2 * 48
         if nbytes > MAX_ARRAY_BYTES:
             raise ValueError(f"a field of {self.shells} shells × 6·{self.resolution}² directions × order "
                              f"{self.order} needs {nbytes / 2 ** 30:.1f} GiB (limit {MAX_ARRAY_BYTES / 2 ** 30:.0f} "

@@ -73,3 +73,17 @@ def test_cancel_between_chunks_writes_nothing(clean_scene, addon):
         r.finish()
     assert not ball.prt_shadow_caster and "prt_bake" not in ball
     assert not any(i.name.startswith("PRT Shadow") for i in bpy.data.images)
+
+
+def test_file_storage_next_to_the_blend(clean_scene, addon, tmp_path):
+    scenes.add_grid("Ground")
+    ball = scenes.add_sphere("Ball", radius=0.5, location=(0, 0, 1.2))
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "s.blend"))
+    assert bpy.ops.prt.bake_shadow_field(objects="Ball", storage="FILE", **SETTINGS) == {"FINISHED"}
+    folder = tmp_path / "prt_shadow" / "Ball"
+    assert (folder / "Ball.shadow.json").is_file() and len(list(folder.glob("*.exr"))) == 9
+    st = _addon_mod(addon, "addon.products.shadow_field.storage")
+    exr = _addon_mod(addon, "core.shadow_field_exr")
+    a, b = st.read(ball), exr.read_images(folder, "Ball")
+    assert np.array_equal(a.prv_weights, b.prv_weights) and np.array_equal(a.mom_weights, b.mom_weights)
+    assert not any(i.packed_file for i in bpy.data.images if i.name.startswith("PRT Shadow Ball"))

@@ -118,7 +118,10 @@ class ShadowFieldRunner(StepsRunner):
                 raise ValueError(f"The caster {name!r} was removed during the bake; nothing written")
         for name, job in zip(self.casters, self.jobs):
             obj = bpy.data.objects[name]
-            storage.write(obj, job.result, self.settings, self.storage)
+            try:
+                storage.write(obj, job.result, self.settings, self.storage)
+            except OSError as ex:  # a full disk, a read-only folder: one line, the earlier field kept
+                raise ValueError(f"could not store the shadow field of {name!r}: {ex}") from None
             obj.prt_shadow_caster = True
             self.written.append(name)
         return self.written

@@ -53,21 +53,29 @@ def write(obj, result, settings: dict, storage: str = "packed") -> dict:
         folder = tmp = tempfile.mkdtemp(prefix="prt_shadow_")
     try:
         files = shadow_field_exr.write_images(folder, safe, field)
+        new = []  # every new image loaded (and packed) before an old one goes: a failure keeps the old set
+        try:
+            for f in files:
+                if not f.endswith(".exr"):
+                    continue
+                img = bpy.data.images.load(os.path.join(folder, f), check_existing=False)
+                new.append((f, img))
+                img.colorspace_settings.is_data = True
+                if storage == "file":
+                    img.filepath = bpy.path.relpath(os.path.join(folder, f)) if bpy.data.filepath else img.filepath
+                else:
+                    img.pack()
+        except BaseException:
+            for _f, img in new:
+                bpy.data.images.remove(img)
+            raise
         names = {}
-        for f in files:
-            if not f.endswith(".exr"):
-                continue
+        for f, img in new:
             name = _image_name(obj.name, f)
             old = bpy.data.images.get(name)
-            if old is not None:
+            if old is not None and old != img:
                 bpy.data.images.remove(old)
-            img = bpy.data.images.load(os.path.join(folder, f), check_existing=False)
             img.name = name
-            img.colorspace_settings.is_data = True
-            if storage == "file":
-                img.filepath = bpy.path.relpath(os.path.join(folder, f)) if bpy.data.filepath else img.filepath
-            else:
-                img.pack()
             names[f] = img.name
     finally:
         if tmp is not None:
