@@ -65,7 +65,7 @@ def scene_with(addon, n: int, res: int):
         assert bpy.ops.prt.bake_shadow_field(objects=",".join(names), order=2, shells=4, pca=4, resolution=8,
                                              samples=32) == {"FINISHED"}
     PS.ortho_camera(scene, scale=4.0)
-    PS.setup_render(scene, importlib.import_module(addon.__name__ + ".addon.preview").eevee_engine_id(), res=res)
+    PS.setup_render(scene, importlib.import_module(addon.__name__ + ".addon.preview.objects").eevee_engine_id(), res=res)
     return scene
 
 

@@ -31,15 +31,67 @@ from . import fileio
 from . import settings as settings_mod
 from .log import Log
 
+# Own small helpers rather than core.cli's: core.cli imports this module (no import cycle).
+
 
 def _stderr(msg: str):
     print(msg, file=sys.stderr, flush=True)
 
 
+def _numbers(count: int, what: str):
+    """argparse type: ``count`` comma-separated finite numbers."""
+    import argparse
+
+    def parse(text: str):
+        try:
+            vals = tuple(float(p) for p in str(text).split(","))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} takes {count} comma-separated numbers, got {text!r}") from None
+        if len(vals) != count or not all(math.isfinite(v) for v in vals):
+            raise argparse.ArgumentTypeError(f"{what} takes {count} comma-separated finite numbers, got {text!r}")
+        return vals
+
+    return parse
+
+
+def _rotation_z(deg: float) -> np.ndarray:
+    a = math.radians(deg)
+    return np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+
+
+def _load_mesh(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """Every triangle of a mesh file (OBJ/PLY/glTF/STL/OFF via trimesh, a scene's transforms
+    applied) as one caster: ``(positions (V, 3) float64, faces (F, 3) int64)``."""
+    import trimesh
+
+    if not pathlib.Path(path).is_file():
+        raise ValueError(f"mesh file not found: {path}")
+    try:
+        m = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as ex:  # trimesh raises many types for bad files
+        raise ValueError(f"could not read {path}: {ex}") from None
+    if not hasattr(m, "faces") or len(m.faces) == 0:
+        raise ValueError(f"{path} contains no triangle mesh")
+    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+
+
+def _progress():
+    import time
+
+    last = [0.0]
+
+    def show(p):
+        now = time.perf_counter()
+        if now - last[0] >= 0.5 or p.stage == "done":
+            last[0] = now
+            _stderr(f"prt: {100.0 * p.fraction:5.1f}% {p.stage} {p.rays_per_s / 1e6:.2f} Mrays/s")
+
+    return show
+
+
 def add_parsers(sub) -> None:
     """Add the ``shadowfield`` and ``attenuate`` sub-commands (each sets ``handler``)."""
     from . import shadow_field
-    from .cli import _numbers
 
     s = sub.add_parser("shadowfield", help="bake the shadow / AO field of a moving caster (one mesh file)")
     s.add_argument("mesh", metavar="MESH", help="the caster (all meshes of the file, in its object frame)")
@@ -77,21 +129,15 @@ def _check_out(path: str, option: str):
 
 def cmd_shadowfield(args) -> int:
     from . import shadow_field
-    from .cli import _ProgressPrinter, load_meshes
 
     _check_out(args.out, "--out")
     given = settings_mod.from_namespace(args, shadow_field.FIELDS)
     settings = shadow_field.ShadowFieldSettings(**given).validate()
-    meshes = load_meshes(args.mesh)
-    pos, faces, off = [], [], 0
-    for _name, v, f in meshes:
-        pos.append(v)
-        faces.append(f + off)
-        off += len(v)
+    positions, faces = _load_mesh(args.mesh)
     name = args.name or pathlib.Path(args.mesh).stem
     log = Log()
-    job = shadow_field.ShadowFieldBake(np.concatenate(pos), np.concatenate(faces), settings, log, name=name)
-    printer = _ProgressPrinter()
+    job = shadow_field.ShadowFieldBake(positions, faces, settings, log, name=name)
+    printer = _progress()
     for pr in job.steps():
         printer(pr)
     for lvl, msg in log.messages():
@@ -127,8 +173,7 @@ def _load_points(path: str, option: str, rows: int | None = None) -> np.ndarray:
 
 
 def cmd_attenuate(args) -> int:
-    from . import shadow_field, sh_rotate
-    from .cli import _project, rotation_z
+    from . import envmap, imageio, sh_rotate, shadow_field
 
     if args.json:
         _check_out(args.json, "--json")
@@ -148,12 +193,12 @@ def cmd_attenuate(args) -> int:
             raise ValueError(f"--normals {args.normals}: row {int(np.argmax(length < 1e-12))} is a zero vector")
         normals = normals / length[:, None]
     try:
-        light = _project(args.env, field.order, args.mapping)
+        light = envmap.project(imageio.read_image(args.env), field.order, mapping=args.mapping)
     except ValueError as ex:
         raise ValueError(f"--env {args.env}: {ex}") from None
     if args.rotate_z:
-        light = sh_rotate.rotate(light, rotation_z(args.rotate_z))
-    R = rotation_z(args.caster_rotate_z)
+        light = sh_rotate.rotate(light, _rotation_z(args.rotate_z))
+    R = _rotation_z(args.caster_rotate_z)
     casters = [shadow_field.Caster(field, np.array(at, dtype=np.float64), R, args.caster_scale)
                for at in args.caster_at]
     att = shadow_field.attenuation(casters, light, points, normals, mode=args.mode, normal_mode=args.normal_mode)

@@ -11,6 +11,7 @@ import time
 import bpy
 
 from ..addon import modal, settings_props
+from ..addon.products.shadow_field import preview as sf_preview
 from ..addon.products.shadow_field import runner as sf_runner
 from ..core import shadow_field as core_sf
 from . import common
@@ -46,10 +47,8 @@ class PRT_OT_bake_shadow_field(modal.BakeModalMixin, bpy.types.Operator):
 
     def finish(self, context, r):
         written = r.finish()
-        self._report_log(r.log)
-        from ..addon.products.shadow_field import preview
-
-        preview.attach_all(context.scene)  # every previewed receiver darkens under the casters
+        common.report_log(self, r.log)
+        sf_preview.attach_all(context.scene)  # every previewed receiver darkens under the casters
         dt = time.perf_counter() - r.t0
         self.report({"INFO"}, f"Baked the shadow field of {', '.join(written)} (order {r.settings['order']}, "
                               f"{r.settings['shells']} shells, PCA {r.settings['pca']}) in {dt:.1f} s ({r.storage})")

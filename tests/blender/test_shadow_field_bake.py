@@ -23,7 +23,7 @@ def test_bake_stores_the_core_field_and_marks_the_caster_dynamic(clean_scene, ad
     ball.scale = (1.5, 1.5, 1.5)  # object space is baked: the transform is the runtime's business
     assert bpy.ops.prt.bake_shadow_field(objects="Ball", **SETTINGS) == {"FINISHED"}
     assert ball.prt_shadow_caster and not plane.prt_shadow_caster
-    st = _addon_mod(addon, "addon.products.shadow_field.storage")
+    st = _addon_mod(addon, "addon.products.shadow_field.writer")
     run = _addon_mod(addon, "addon.products.shadow_field.runner")
     core_sf = _addon_mod(addon, "core.shadow_field")
     field = st.read(ball)
@@ -82,7 +82,7 @@ def test_file_storage_next_to_the_blend(clean_scene, addon, tmp_path):
     assert bpy.ops.prt.bake_shadow_field(objects="Ball", storage="FILE", **SETTINGS) == {"FINISHED"}
     folder = tmp_path / "prt_shadow" / "Ball"
     assert (folder / "Ball.shadow.json").is_file() and len(list(folder.glob("*.exr"))) == 9
-    st = _addon_mod(addon, "addon.products.shadow_field.storage")
+    st = _addon_mod(addon, "addon.products.shadow_field.writer")
     exr = _addon_mod(addon, "core.shadow_field_exr")
     a, b = st.read(ball), exr.read_images(folder, "Ball")
     assert np.array_equal(a.prv_weights, b.prv_weights) and np.array_equal(a.mom_weights, b.mom_weights)

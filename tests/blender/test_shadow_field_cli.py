@@ -34,7 +34,7 @@ def test_prt_bake_shadow_caster_contract(addon, clean_scene, tmp_path):
     ball.keyframe_insert("location", frame=2)
     PS.color_world(scene, (1.0, 1.0, 1.0), 1.0)  # uniform sky: the AO field is then exact for a sphere
     PS.ortho_camera(scene, scale=4.0)
-    PS.setup_render(scene, importlib.import_module(addon.__name__ + ".addon.preview").eevee_engine_id(), res=RES)
+    PS.setup_render(scene, importlib.import_module(addon.__name__ + ".addon.preview.objects").eevee_engine_id(), res=RES)
     src = tmp_path / "scene.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(src))
     out = tmp_path / "out.blend"

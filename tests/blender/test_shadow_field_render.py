@@ -48,7 +48,7 @@ def test_ground_darkens_under_the_moving_ball_in_eevee(clean_scene, addon, tmp_p
     mat = ground.material_slots[0].material
     assert mat.node_tree.nodes.get("PRT Shadows") is not None  # attached by the bake
     PS.ortho_camera(scene, scale=4.0)
-    engine = _m(addon, "addon.preview").eevee_engine_id()
+    engine = _m(addon, "addon.preview.objects").eevee_engine_id()
     PS.setup_render(scene, engine, res=32)
     # frame 1 where the ball is, frame 2 after it moved: the shader follows without Python
     ball.keyframe_insert("location", frame=1)
@@ -63,7 +63,7 @@ def test_ground_darkens_under_the_moving_ball_in_eevee(clean_scene, addon, tmp_p
         assert err.max() < TOL and img.min() < (0.7 if frame == 1 else 0.9)  # a visible shadow
     # the core's attenuation (AO field, cosine normal mode, uniform light) agrees as well
     sf, sh_lights = _m(addon, "core.shadow_field"), _m(addon, "core.sh_lights")
-    st = _m(addon, "addon.products.shadow_field.storage")
+    st = _m(addon, "addon.products.shadow_field.writer")
     xy = PS.pixel_world_xy(32, 4.0).reshape(-1, 2)
     pts = np.concatenate([xy, np.zeros((len(xy), 1))], axis=1)
     core = sf.attenuation(sf.Caster(st.read(ball), np.array(ball.location)), sh_lights.constant(3), pts,

@@ -1,14 +1,27 @@
 """Headless shadow casters: ``scripts/prt-bake SCENE.blend --objects Ground --shadow-caster Ball
---order 3 --samples 256 --preview --output OUT.blend`` (hooked into :mod:`addon.cli`).
+--order 3 --samples 256 --preview --output OUT.blend`` (this product's stage of :mod:`addon.cli`).
 
-The casters are marked dynamic before anything is baked (so the receivers' static bake leaves
-them out), their fields are baked after the receivers (``--order``/``--samples`` as given: SH
-order and rays per direction and shell) and stored packed, and the receivers' previews read
-them through shader nodes, so rendering any frame shows each caster's shadow where it is.
+The casters are marked dynamic before anything is baked (``prepare``/``excluded``: the receivers'
+static bake leaves them out), their fields are baked after the receivers (``after_bake``;
+``--order``/``--samples`` as given: SH order and rays per direction and shell) and stored packed,
+and the receivers' previews get the casters' shadow nodes (``after_preview``), so rendering any
+frame shows each caster's shadow where it is.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import bpy
+
+from . import preview
+from .runner import ShadowFieldRunner
+
+
+@dataclasses.dataclass
+class Plan:
+    names: list
+    order: int | None = None
+    samples: int | None = None
 
 
 def add_arguments(p):
@@ -17,8 +30,8 @@ def add_arguments(p):
                         "fields baked and shown by the preview (repeatable or comma-separated; docs/shadows.md)")
 
 
-def prepare(args, context) -> list[str]:
-    """Check and mark the casters (``ValueError`` naming a bad one). Returns their names."""
+def prepare(args, context) -> Plan:
+    """Check and mark the casters (``ValueError`` naming a bad one)."""
     names = [n.strip() for a in args.shadow_caster for n in a.split(",") if n.strip()]
     if args.shadow_caster and not names:
         raise ValueError("--shadow-caster needs at least one object name")
@@ -33,21 +46,26 @@ def prepare(args, context) -> list[str]:
             raise ValueError(f"--shadow-caster: {n!r} is also in --objects (a caster moves: it is no receiver)")
     for n in names:
         bpy.data.objects[n].prt_shadow_caster = True
-    return names
+    return Plan(names, args.order, args.samples)
 
 
-def bake(names, args, context, run, info) -> list[str]:
+def excluded(plan: Plan) -> list:
+    return [bpy.data.objects[n] for n in plan.names]
+
+
+def after_bake(plan: Plan, context, job, run, info) -> list[str]:
     """Bake and store the casters' fields (``run(runner)`` drives it). Returns the names."""
-    if not names:
+    if not plan.names:
         return []
-    from .runner import ShadowFieldRunner
-
-    settings = {k: v for k, v in (("order", args.order), ("samples", args.samples)) if v is not None}
-    r = ShadowFieldRunner(context, names, settings)
+    settings = {k: v for k, v in (("order", plan.order), ("samples", plan.samples)) if v is not None}
+    r = ShadowFieldRunner(context, plan.names, settings)
     run(r)
     written = r.finish()
-    from . import preview
-
-    preview.attach_all(context.scene)
     info(f"baked the shadow field of {', '.join(written)}")
     return written
+
+
+def after_preview(plan: Plan, context, log, clear_preview) -> list[str]:
+    if plan.names:
+        preview.attach_all(context.scene)
+    return []

@@ -24,8 +24,9 @@ import math
 import bpy
 import numpy as np
 
+from ....core import envmap, shadow_field
 from ...preview import materials
-from . import storage
+from . import writer as storage
 
 GROUP_PREFIX = "PRT Shadow · "
 SCALE_NODE = "PRT Shadows"
@@ -34,8 +35,6 @@ PREVIEW_SIZE = (32, 64)  # equirect rows, columns of the AO preview image
 
 
 def _ao_image(obj, field) -> "bpy.types.Image":
-    from ....core import envmap, shadow_field
-
     h, w = PREVIEW_SIZE
     dirs = envmap.equirect_directions(h, w).reshape(-1, 3)
     slope = shadow_field.cube_lookup(field.ao_slope[..., None], dirs)[:, 0].reshape(h, w)
@@ -233,3 +232,27 @@ def attach_to(obj, scene) -> None:
     groups = [g for g in (_group_for(o) for o in cs) if g is not None]
     for mat in materials.preview_materials(obj):
         attach(mat, groups)
+
+
+class ShadowFieldGroup:
+    """The registry's preview entry: a shadow field never previews its own object (the caster);
+    it decorates the other objects' previews (:func:`decorate`, called by every preview set-up)."""
+
+    previews_baked_object = False
+    world_frame = False
+
+    @staticmethod
+    def attribute_count(order, **_kw) -> int:
+        return 0
+
+    @staticmethod
+    def build(writer, order, **_kw):
+        raise ValueError("a shadow field has no preview of its own: it darkens the previews of other objects")
+
+    @staticmethod
+    def write_inputs(mat, L_obj, order) -> None:
+        pass
+
+    @staticmethod
+    def decorate(obj, scene) -> None:
+        attach_to(obj, scene)

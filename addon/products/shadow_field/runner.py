@@ -11,9 +11,11 @@ import time
 import bpy
 import numpy as np
 
+from ....core import shadow_field
+from ....core.log import Log
 from ... import runner as bake_runner
 from ...modal import StepsRunner
-from . import storage
+from . import writer as storage
 
 KIND = "shadow_field"
 
@@ -37,9 +39,6 @@ class ShadowFieldRunner(StepsRunner):
     LABEL = "PRT shadow-field bake"
 
     def __init__(self, context, casters, settings: dict | None = None, log=None, storage_mode: str = "packed"):
-        from ....core import shadow_field
-        from ....core.log import Log
-
         self.t0 = time.perf_counter()
         self.log = log if log is not None else Log()
         names = []
@@ -78,8 +77,6 @@ class ShadowFieldRunner(StepsRunner):
         self.written = []
 
     def _all_steps(self):
-        from ....core import shadow_field
-
         n = len(self.casters)
         for i, name in enumerate(self.casters):
             obj = bpy.data.objects.get(name)

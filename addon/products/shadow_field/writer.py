@@ -1,4 +1,4 @@
-"""Where a caster's shadow field lives in Blender: the EXR set of :mod:`core.shadow_field_exr`
+"""The shadow field's writer (``WRITER``): where a caster's field lives in Blender: the EXR set of :mod:`core.shadow_field_exr`
 loaded as 32-bit float Non-Color images (packed into the .blend, or files in
 ``//prt_shadow/<caster>/`` next to it) and its sidecar, metadata entry
 ``obj["prt_bake"]["shadow_field"]`` (settings, the core metadata, the sidecar, the image names).
@@ -12,11 +12,12 @@ import os
 import re
 import shutil
 import tempfile
+import types
 
 import bpy
 import numpy as np
 
-from ....core import shadow_field, shadow_field_exr
+from ....core import fileio, shadow_field, shadow_field_exr
 from ...storage import metadata
 
 KIND = "shadow_field"
@@ -32,8 +33,6 @@ def file_problem(obj_name: str) -> str | None:
     """Why file storage cannot be written for ``obj_name`` now (None when it can)."""
     if not bpy.data.filepath:
         return "Save the .blend first: file storage of a shadow field lives next to it (or use packed storage)"
-    from ....core import fileio
-
     return fileio.folder_problem(bpy.path.abspath(f"{FOLDER}/{safe_name(obj_name)}"))
 
 
@@ -44,6 +43,8 @@ def _image_name(obj_name: str, file_name: str) -> str:
 
 def write(obj, result, settings: dict, storage: str = "packed") -> dict:
     """Store ``result`` (a :class:`core.shadow_field.ShadowFieldResult`) on ``obj``; returns the entry."""
+    if storage not in ("packed", "file"):
+        raise ValueError(f"shadow-field storage must be 'packed' or 'file', got {storage!r}")
     field = shadow_field.ShadowField.from_result(result)
     safe = safe_name(obj.name)
     tmp = None
@@ -126,3 +127,78 @@ def clear(obj) -> bool:
             bpy.data.images.remove(img)
     metadata.remove(obj, KIND)
     return True
+
+
+def image_names(obj) -> list[str]:
+    entry = metadata.read(obj, KIND)
+    return list((entry or {}).get("images", {}).values())
+
+
+class ShadowFieldWriter:
+    """The registry's writer for ``shadow_field`` (the protocol of :mod:`addon.storage.writer`):
+    images + sidecar per caster, on mesh objects."""
+
+    kind = KIND
+    array = "prv_weights"
+    object_types = ("MESH",)
+    modifier_name = "PRT Shadow Field"  # no modifier: the name only keeps the layouts distinct
+
+    def write(self, obj, inp, local, entry: dict, storage: str = "packed", **_options):
+        """``local``: the result's arrays of ``obj`` (object frame already); ``entry`` holds
+        ``settings`` and ``core`` (the core metadata)."""
+        res = shadow_field.ShadowFieldResult(obj.name, local, dict(entry.get("core", {})))
+        return write(obj, res, dict(entry.get("settings", {})), storage)
+
+    def read(self, obj):
+        return read(obj)
+
+    def metadata(self, obj) -> dict | None:
+        return metadata.read(obj, KIND)
+
+    def storage(self, obj):
+        names = image_names(obj)
+        return types.SimpleNamespace(where="images", holder=bpy.data.images.get(names[0]) if names else None)
+
+    def is_baked(self, obj) -> bool:
+        return is_baked(obj)
+
+    def stale_reason(self, obj, meta=None, **_kw) -> str | None:
+        meta = meta if meta is not None else self.metadata(obj)
+        if not meta:
+            return None
+        missing = [n for n in meta.get("images", {}).values() if bpy.data.images.get(n) is None]
+        return f"{len(missing)} shadow-field image(s) missing" if missing else None
+
+    def not_owned_reason(self, obj) -> str:
+        return ""
+
+    def clear(self, obj) -> bool:
+        return clear(obj)
+
+    def modifier(self, obj):
+        return None
+
+    def storage_mesh(self, obj):
+        return None  # nothing on the mesh (the CPU preview's colour never goes here)
+
+    def sync_modifier(self, obj, extra=None) -> bool:
+        return False
+
+    def mesh_names(self, mesh) -> list:
+        return []
+
+    order_key = "prt_shadow_order"  # unused on meshes: distinct from the attribute products' keys
+
+    def names(self, order=None) -> list:
+        """Mesh attribute names of this layout: none (the field lives in images)."""
+        return []
+
+    def owns_name(self, name: str) -> bool:
+        return False
+
+    def order(self, obj) -> int | None:
+        meta = self.metadata(obj)
+        return int(meta["settings"]["order"]) if meta and "settings" in meta else None
+
+
+WRITER = ShadowFieldWriter()
