@@ -62,6 +62,22 @@ def _workers() -> int:
 EXTRACT_SHARE, SETUP_SHARE = 0.03, 0.05
 
 
+def extract_steps(view_layer, log, pairs, **gather_kw):
+    """The one extraction loop of every runner (a generator; its return value is the extracted
+    inputs): one object per step, with :class:`Progress` fractions in ``[0, EXTRACT_SHARE]``.
+    ``gather_kw`` go to :func:`addon.extract.gather_steps`, which is closed on any exit."""
+    gather = extract.gather_steps(view_layer, log=log, pairs=pairs, **gather_kw)
+    try:
+        while True:
+            try:
+                done, total, _ = next(gather)
+            except StopIteration as stop:
+                return stop.value
+            yield Progress(EXTRACT_SHARE * done / max(total, 1), f"extract {done}/{total}", 0, 0.0)
+    finally:
+        gather.close()
+
+
 def job_steps(job, end: float = 1.0, stop_before_done: bool = False):
     """A core job's :class:`Progress` steps with their fractions moved into
     ``[SETUP_SHARE, end]`` of the whole operation; ``stop_before_done``: end before the job's
@@ -128,18 +144,8 @@ class BakeRunner(StepsRunner):
         """Extraction (one object per step), then scene preparation and BVH build (one step,
         announced first so the status says what is running), then the core's chunks. Fractions
         run over the whole: the set-up takes the first :data:`SETUP_SHARE`."""
-        gather = extract.gather_steps(self.view_layer, log=self.log, pairs=self._pairs,
-                                      need_reflector_albedo=core_settings.mode == "interreflected")
-        try:
-            while True:
-                try:
-                    done, total, _ = next(gather)
-                except StopIteration as stop:
-                    self.inputs = stop.value
-                    break
-                yield Progress(EXTRACT_SHARE * done / max(total, 1), f"extract {done}/{total}", 0, 0.0)
-        finally:
-            gather.close()
+        self.inputs = yield from extract_steps(self.view_layer, self.log, self._pairs,
+                                               need_reflector_albedo=core_settings.mode == "interreflected")
         yield Progress(EXTRACT_SHARE, "prepare", 0, 0.0)
         self.bake = self.make_job()
         end = 1.0 - self.post_share()

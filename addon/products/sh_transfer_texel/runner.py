@@ -167,19 +167,10 @@ class TexelRunner(runner.BakeRunner):
                 raise ValueError(f"high-poly {h!r} is a Blocker: a blocker only occludes, it cannot be baked from")
 
     def _texel_steps(self, core_settings):
-        gather = extract.gather_steps(self.view_layer, log=self.log, pairs=self._pairs,
-                                      need_reflector_albedo=core_settings.mode == "interreflected" or bool(self.high),
-                                      interreflected=core_settings.mode == "interreflected")
-        try:
-            while True:
-                try:
-                    done, total, _ = next(gather)
-                except StopIteration as stop:
-                    self.inputs = stop.value
-                    break
-                yield Progress(runner.EXTRACT_SHARE * done / max(total, 1), f"extract {done}/{total}", 0, 0.0)
-        finally:
-            gather.close()
+        self.inputs = yield from runner.extract_steps(
+            self.view_layer, self.log, self._pairs,
+            need_reflector_albedo=core_settings.mode == "interreflected" or bool(self.high),
+            interreflected=core_settings.mode == "interreflected")
         yield Progress(runner.EXTRACT_SHARE, "prepare", 0, 0.0)
         missing = [h for h in self.high if h not in {i.name for i in self.inputs}]
         if missing:

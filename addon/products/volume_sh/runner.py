@@ -112,19 +112,10 @@ class VolumeRunner(StepsRunner):
                    and o.as_pointer() in vis and o.name not in self._skip for o in self.view_layer.objects)
 
     def _all_steps(self, core_settings):
-        gather = extract.gather_steps(self.view_layer, log=self.log, pairs=self._pairs,
-                                      need_reflector_albedo=core_settings.bounces > 0,
-                                      interreflected=core_settings.bounces > 1)
-        try:
-            while True:
-                try:
-                    done, total, _ = next(gather)
-                except StopIteration as stop:
-                    self.inputs = [i for i in stop.value if i.name not in self._skip]
-                    break
-                yield Progress(runner.EXTRACT_SHARE * done / max(total, 1), f"extract {done}/{total}", 0, 0.0)
-        finally:
-            gather.close()
+        inputs = yield from runner.extract_steps(self.view_layer, self.log, self._pairs,
+                                                 need_reflector_albedo=core_settings.bounces > 0,
+                                                 interreflected=core_settings.bounces > 1)
+        self.inputs = [i for i in inputs if i.name not in self._skip]
         if not self.inputs:
             raise ValueError("Nothing for the probes to see: no geometry renders in the view layer")
         yield Progress(runner.EXTRACT_SHARE, "prepare", 0, 0.0)
