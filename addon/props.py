@@ -12,8 +12,7 @@
 import bpy
 
 from ..core import transfer
-from . import settings_props
-from . import products
+from . import products, settings_props
 
 ROLE_ITEMS = (
     ("AUTO", "Auto", "Receiver when selected at bake time, otherwise reflector (casts shadows and bounces light)"),

@@ -53,8 +53,8 @@ class PRT_OT_bake_texels(modal.BakeModalMixin, bpy.types.Operator):
     high: bpy.props.StringProperty(
         name="High-Poly", default="", options={"SKIP_SAVE"},
         description="Comma-separated high-poly object names (empty: the selected meshes other than the active one)")
-    cage: bpy.props.FloatProperty(
-        name="Cage Distance", default=0.05, min=0.0, soft_max=1.0, subtype="DISTANCE",
+    cage: settings_props.prop(
+        _field("cage"), name="Cage Distance", soft_max=1.0, subtype="DISTANCE",
         description="How far (world units) rays search along ± the low-poly normal for the high-poly")
     storage: bpy.props.EnumProperty(
         name="Storage", default="PACKED",

@@ -11,8 +11,8 @@ import time
 import bpy
 
 from ..addon import modal, runner
-from ..core import ldprt as core_ldprt
 from ..addon.products.ldprt.runner import TransferRunner
+from ..core import ldprt as core_ldprt
 from . import common
 
 

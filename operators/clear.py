@@ -3,8 +3,8 @@ modifiers), every product, only what each object owns (a copy's or linked duplic
 never touches the original's data)."""
 import bpy
 
-from ..addon.preview import objects as preview
 from ..addon import products
+from ..addon.preview import objects as preview
 from . import common
 
 

@@ -2,9 +2,9 @@
 (transfer + LDPRT: JSON + .npz + glTF; probe volumes: .volumes.json + .npz + EXR atlas; texel
 bakes: .texels.json + EXR images; see addon/export.py)."""
 import os
+from bpy_extras.io_utils import ExportHelper
 
 import bpy
-from bpy_extras.io_utils import ExportHelper
 
 from ..addon import export, products
 from ..core.log import Log

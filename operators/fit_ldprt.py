@@ -1,4 +1,4 @@
-"""``prt.fit_ldprt``: fit LDPRT lobes to the existing transfer bake of objects (``addon/ldprt.py``).
+"""``prt.fit_ldprt``: fit LDPRT lobes to the existing transfer bake of objects (``addon/products/ldprt/fit.py``).
 
 Modal with Esc in the UI, blocking in background (:class:`addon.modal.BakeModalMixin`); the
 lobes are written only after the fit of every object succeeded, in one undo step. An object
@@ -8,12 +8,11 @@ import time
 
 import bpy
 
+from ..addon import handlers, modal, products, scene_state, settings_props
+from ..addon.preview import objects as preview
 from ..addon.products.ldprt import fit as ldprt
-from ..addon import modal, products, scene_state
 from ..core import ldprt as core_ldprt
 from . import common
-from ..addon import handlers
-from ..addon.preview import objects as preview
 
 
 class PRT_OT_fit_ldprt(modal.BakeModalMixin, bpy.types.Operator):
@@ -23,8 +22,10 @@ class PRT_OT_fit_ldprt(modal.BakeModalMixin, bpy.types.Operator):
     bl_label = "Fit LDPRT Lobes"
     bl_options = {"REGISTER", "UNDO"}
 
-    lobes: bpy.props.IntProperty(
-        name="LDPRT Lobes", default=core_ldprt.FIELDS[0].default, soft_min=1, soft_max=core_ldprt.MAX_LOBES,
+    # core.ldprt.FIELDS' default and limits; no hard limits (a bad count is an error the core reports)
+    lobes: settings_props.prop(
+        settings_props.field(core_ldprt.FIELDS, "lobes"), name="LDPRT Lobes", min=None, max=None,
+        soft_min=1, soft_max=core_ldprt.MAX_LOBES,
         description="Zonal-harmonic lobes per vertex (order 4: 3 lobes are nearly exact and still fit "
                     "EEVEE's attribute budget)")
     scope: bpy.props.EnumProperty(name="Objects", items=common.SCOPE_ITEMS, default="AUTO")

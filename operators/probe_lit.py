@@ -2,13 +2,13 @@
 probe volume in EEVEE (work in ``addon/preview/probe_lit.py``)."""
 import bpy
 
-from ..addon.products.volume_sh import object as volume_object
+from ..addon import products
 from ..addon.preview import objects as preview_objects
+from ..addon.products.volume_sh import object as volume_object
 from ..addon.products.volume_sh import probe_lit
 from ..addon.products.volume_sh.props import PROBE_MODE_ITEMS
 from ..core.log import Log
 from . import common
-from ..addon import products
 
 
 class PRT_OT_setup_probe_lit(bpy.types.Operator):

@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...core import relight as core_relight
 from .. import nodes
 from ..storage import mesh_attributes, metadata
-from ...core import relight as core_relight
 
 ATTRIBUTE_BUDGET = 14
 RADIANCE_ATTR = "_prt_radiance"

@@ -32,6 +32,7 @@ import functools
 import itertools
 
 import numpy as np
+
 from ...core import sh
 
 MAX_ORDER = 4   # the shader preview's limit (EEVEE's attribute budget: order 4 = 12 attributes)

@@ -33,11 +33,11 @@ import dataclasses
 import datetime
 import hashlib
 
+import bpy
 import numpy as np
 
 from ...core import packing, sh
 from . import helpers, metadata, owner
-import bpy
 
 ATTR_TYPE = helpers.ATTR_TYPE
 ATTR_DOMAIN = helpers.ATTR_DOMAIN

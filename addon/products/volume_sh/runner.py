@@ -21,9 +21,9 @@ from ....core.jobs import Progress
 from ....core.log import Log
 from ... import extract, runner, settings_props
 from ...modal import StepsRunner
+from . import object as volume_object
 from . import probe_lit
 from . import writer as volume_writer
-from . import object as volume_object
 
 KIND = "volume_sh"
 
