@@ -1,5 +1,5 @@
 """How LDPRT lobes are stored in vec4 attributes and how the preview's band images are laid out
-(bpy-free; the Blender side is ``addon/storage/ldprt.py`` and ``addon/preview/ldprt_group.py``).
+(bpy-free; the Blender side is ``addon/products/ldprt/writer.py`` and ``preview.py``).
 
 Attributes (POINT ``FLOAT_COLOR``, glTF ``VEC4`` ``_PRT_LDPRT_{K}_{J}``), per lobe ``k`` and
 ``j = 0 .. max(n, 3) − 1`` (n = SH order = bands)::

@@ -13,7 +13,7 @@ A product is one core module (:mod:`core.transfer`, :mod:`core.ldprt`, :mod:`cor
 - a job (a :class:`core.jobs.ChunkedJob`) or a post-pass that makes a
   :class:`core.result.ProductResult`.
 
-The Blender layer mirrors this table (``addon/products.py``): per kind a storage writer, a
+The Blender layer mirrors this table (``addon/products/__init__.py``, one folder per product): per kind a storage writer, a
 preview node group and an exporter; ``tests/core/test_products.py`` checks both sides and the
 docs. The recipe for adding a product is in ``docs/architecture.md``.
 """

@@ -1,5 +1,5 @@
 """``prt.setup_probe_lit`` / ``prt.remove_probe_lit``: light moving objects from a baked PRT
-probe volume in EEVEE (work in ``addon/preview/probe_lit.py``)."""
+probe volume in EEVEE (work in ``addon/products/volume_sh/probe_lit.py``)."""
 import bpy
 
 from ..addon import products

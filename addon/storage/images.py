@@ -1,5 +1,5 @@
-"""What the image-backed writers share (texel images :mod:`.texel_images`, probe atlases
-:mod:`.volume_images`): the object points at its images through an ID property, the first one
+"""What the image-backed writers share (texel images, probe atlases: the ``writer.py`` of
+``addon/products/sh_transfer_texel/`` and ``addon/products/volume_sh/``): the object points at its images through an ID property, the first one
 (the *holder*) carries the owner tag (:mod:`.owner`), and the data sits either packed in the
 .blend or in files in a folder next to it.
 

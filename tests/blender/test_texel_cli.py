@@ -1,5 +1,5 @@
 """Headless texel bakes: ``prt-bake SCENE.blend --objects A --target image --uv UVMap
---resolution N --margin M --preview --output OUT.blend`` (``addon/texel_cli.py``)."""
+--resolution N --margin M --preview --output OUT.blend`` (``addon/products/sh_transfer_texel/cli.py``)."""
 import importlib
 import json
 import pathlib

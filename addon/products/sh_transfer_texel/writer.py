@@ -47,7 +47,7 @@ FOLDER = "prt_texels"
 
 
 def group_name(obj_name: str) -> str:
-    """The object's preview node group (``addon/preview/texel_group.py``), which holds users of
+    """The object's preview node group (``preview.py`` of this folder), which holds users of
     its images."""
     return f"PRT Texel · {obj_name}"
 
