@@ -87,3 +87,21 @@ def test_file_storage_next_to_the_blend(clean_scene, addon, tmp_path):
     a, b = st.read(ball), exr.read_images(folder, "Ball")
     assert np.array_equal(a.prv_weights, b.prv_weights) and np.array_equal(a.mom_weights, b.mom_weights)
     assert not any(i.packed_file for i in bpy.data.images if i.name.startswith("PRT Shadow Ball"))
+
+
+def test_export_writes_each_casters_exr_set_and_a_listing(clean_scene, addon, tmp_path):
+    scenes.add_grid("Ground")
+    ball = scenes.add_sphere("Ball", radius=0.5, location=(0.2, 0, 1.2))
+    assert bpy.ops.prt.bake_shadow_field(objects="Ball", **SETTINGS) == {"FINISHED"}
+    export = _addon_mod(addon, "addon.export")
+    products = _addon_mod(addon, "addon.products")
+    done = export.export_products(bpy.context, [ball], str(tmp_path / "scene.gltf"), products.PRODUCTS.values())
+    assert set(done) == {"shadow_field"}
+    import json
+
+    doc = json.loads((tmp_path / "scene.shadows.json").read_text())
+    assert doc["casters"][0]["name"] == "Ball" and abs(doc["casters"][0]["matrix_world"][0][3] - 0.2) < 1e-6
+    exr = _addon_mod(addon, "core.shadow_field_exr")
+    st = _addon_mod(addon, "addon.products.shadow_field.writer")
+    back = exr.read_images(tmp_path, "scene.shadow.Ball")
+    assert np.array_equal(back.prv_weights, st.read(ball).prv_weights)
