@@ -1,8 +1,8 @@
 """Operators: one class per file, registered from the flat `classes` tuple below."""
 import bpy
 
-from .bake_texels import PRT_OT_bake_texels
 from .bake_shadow_field import PRT_OT_bake_shadow_field
+from .bake_texels import PRT_OT_bake_texels
 from .bake_transfer import PRT_OT_bake_transfer
 from .bake_volume import PRT_OT_bake_volume
 from .clear import PRT_OT_clear
