@@ -242,7 +242,7 @@ def _cli(*args):
     return subprocess.run([sys.executable, "-m", "core.cli", *args], capture_output=True, text=True, timeout=120)
 
 
-def test_cli_bakes_and_attenuates_like_the_api(tmp_path):
+def test_cli_bakes_and_attenuates_like_the_api(tmp_path, capsys):
     from tests.testdata import data_path
 
     v, f = _box()
@@ -270,15 +270,21 @@ def test_cli_bakes_and_attenuates_like_the_api(tmp_path):
     # bad input: status 2, one line naming the option or file, the earlier output untouched
     before = (tmp_path / "a.json").read_bytes()
     np.save(tmp_path / "bad.npy", np.zeros((3, 2)))
+    from core import cli
+
     for args, msg in [(["--points", str(tmp_path / "bad.npy")], "--points"),
                       (["--points", str(tmp_path / "P.npy"), "--normals", str(tmp_path / "missing.npy")], "--normals"),
-                      (["--points", str(tmp_path / "P.npy"), "--caster-scale", "0"], "--caster-scale")]:
-        r = _cli("attenuate", str(out), "--env", str(env), "--caster-at", "0,0,1", *args, "--json",
-                 str(tmp_path / "a.json"))
-        assert r.returncode == 2 and msg in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+                      (["--points", str(tmp_path / "P.npy"), "--caster-scale", "0"], "--caster-scale"),
+                      (["--points", str(tmp_path / "P.npy"), "--env", str(tmp_path / "none.hdr")], "--env")]:
+        capsys.readouterr()
+        rc = cli.main(["attenuate", str(out), "--env", str(env), "--caster-at", "0,0,1", *args, "--json",
+                       str(tmp_path / "a.json")])
+        err = capsys.readouterr().err
+        assert rc == 2 and msg in err and len(err.strip().splitlines()) == 1, err
     assert (tmp_path / "a.json").read_bytes() == before
-    r = _cli("shadowfield", str(mesh), "--out", str(tmp_path / "no" / "S.npz"))
-    assert r.returncode == 2 and "--out" in r.stderr and "folder does not exist" in r.stderr
+    rc = cli.main(["shadowfield", str(mesh), "--out", str(tmp_path / "no" / "S.npz")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--out" in err and "folder does not exist" in err
 
 
 def test_pca_is_lapack_accurate_and_reconstructs():
