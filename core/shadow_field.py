@@ -458,8 +458,9 @@ def _jacobi_eigh(A: np.ndarray, sweeps: int = 40):
             apq = A[p, q]
             live = np.abs(apq) > 1e-300
             safe = np.where(live, apq, 1.0)
-            theta = (A[q, q] - A[p, p]) / (2.0 * safe)
-            t = np.where(theta >= 0, 1.0, -1.0) / (np.abs(theta) + np.sqrt(theta * theta + 1.0))
+            with np.errstate(over="ignore"):  # |θ| beyond 1e154: t = 1/(2θ) underflows to 0, a no-op turn
+                theta = (A[q, q] - A[p, p]) / (2.0 * safe)
+                t = np.where(theta >= 0, 1.0, -1.0) / (np.abs(theta) + np.sqrt(theta * theta + 1.0))
             c = np.where(live, 1.0 / np.sqrt(t * t + 1.0), 1.0)
             sn = np.where(live, t * c, 0.0)
             # columns, then rows: A ← Jᵀ A J with J the product of the disjoint rotations

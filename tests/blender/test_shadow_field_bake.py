@@ -37,6 +37,8 @@ def test_bake_stores_the_core_field_and_marks_the_caster_dynamic(clean_scene, ad
     # a re-bake replaces the images instead of piling up copies
     assert bpy.ops.prt.bake_shadow_field(objects="Ball", **SETTINGS) == {"FINISHED"}
     assert len([i for i in bpy.data.images if i.name.startswith("PRT Shadow Ball")]) == 9
+    w = st.WRITER
+    assert w.is_baked(ball) and w.stale_reason(ball) is None
     # the caster is dynamic: no part of the ground's static bake
     ext = _addon_mod(addon, "addon.extract")
     assert ext.effective_role(ball, selected=False) is None
@@ -105,3 +107,16 @@ def test_export_writes_each_casters_exr_set_and_a_listing(clean_scene, addon, tm
     st = _addon_mod(addon, "addon.products.shadow_field.writer")
     back = exr.read_images(tmp_path, "scene.shadow.Ball")
     assert np.array_equal(back.prv_weights, st.read(ball).prv_weights)
+
+
+def test_an_edited_caster_is_stale(clean_scene, addon):
+    ball = scenes.add_sphere("Ball", radius=0.5, location=(0, 0, 1.2), subdivisions=1)
+    assert bpy.ops.prt.bake_shadow_field(objects="Ball", **SETTINGS) == {"FINISHED"}
+    w = _addon_mod(addon, "addon.products.shadow_field.writer").WRITER
+    assert w.stale_reason(ball) is None
+    ball.data.vertices.add(1)
+    assert "changed since the bake" in w.stale_reason(ball)
+    products = _addon_mod(addon, "addon.products")
+    assert products.status(ball, "shadow_field").stale
+    assert products.clear(ball) and not w.is_baked(ball)
+    assert not any(i.name.startswith("PRT Shadow") for i in bpy.data.images)

@@ -82,6 +82,7 @@ def write(obj, result, settings: dict, storage: str = "packed") -> dict:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
     entry = {"storage": storage, "folder": f"{FOLDER}/{safe}" if storage == "file" else None, "images": names,
+             "vertex_count": len(obj.data.vertices) if getattr(obj, "type", None) == "MESH" else None,
              "settings": settings, "sidecar": shadow_field_exr.sidecar(field, safe),
              "core": {k: v for k, v in result.metadata.items() if k not in ("convention",)}}
     metadata.write(obj, KIND, entry)
@@ -167,7 +168,12 @@ class ShadowFieldWriter:
         if not meta:
             return None
         missing = [n for n in meta.get("images", {}).values() if bpy.data.images.get(n) is None]
-        return f"{len(missing)} shadow-field image(s) missing" if missing else None
+        if missing:
+            return f"{len(missing)} shadow-field image(s) missing"
+        count = meta.get("vertex_count")
+        if count is not None and getattr(obj, "type", None) == "MESH" and len(obj.data.vertices) != count:
+            return f"the caster's mesh changed since the bake ({len(obj.data.vertices)} vertices, baked with {count})"
+        return None
 
     def not_owned_reason(self, obj) -> str:
         return ""
