@@ -337,6 +337,9 @@ def build_parser() -> argparse.ArgumentParser:
     from . import texel_cli
 
     texel_cli.add_parser(sub)
+    from . import shadow_cli
+
+    shadow_cli.add_parsers(sub)  # shadowfield, attenuate
     return ap
 
 
@@ -345,6 +348,8 @@ def main(argv=None) -> int:
         try:
             ap = build_parser()
             args = ap.parse_args(_join_negative_values(sys.argv[1:] if argv is None else list(argv)))
+            if getattr(args, "handler", None) is not None:  # sub-commands of their own modules
+                return args.handler(args)
             if args.cmd == "texel":
                 from . import texel_cli
 

@@ -1,14 +1,14 @@
 """``prt.setup_probe_lit`` / ``prt.remove_probe_lit``: light moving objects from a baked PRT
-probe volume in EEVEE (work in ``addon/preview/probe_lit.py``)."""
+probe volume in EEVEE (work in ``addon/products/volume_sh/probe_lit.py``)."""
 import bpy
 
-from ..addon.products.volume_sh import object as volume_object
+from ..addon import products
 from ..addon.preview import objects as preview_objects
+from ..addon.products.volume_sh import object as volume_object
 from ..addon.products.volume_sh import probe_lit
 from ..addon.products.volume_sh.props import PROBE_MODE_ITEMS
 from ..core.log import Log
 from . import common
-from ..addon import products
 
 
 class PRT_OT_setup_probe_lit(bpy.types.Operator):

@@ -72,6 +72,7 @@ def draw_bake_buttons(layout, context):
     # Overlapping UVs: the bake refuses them by default; this menu bakes with the policy chosen
     # (a refused bake leaves no Adjust Last Operation panel to change it in)
     row.operator_menu_enum("prt.bake_texels", "overlap", text="", icon="DOWNARROW_HLT")
+    layout.operator("prt.bake_shadow_field", icon="MOD_SHRINKWRAP")  # selected movers shadow the scene
     if not running:
         draw_bake_report(layout, context)
 

@@ -86,6 +86,10 @@ def setup(obj, scene, log=None, kind: str | None = None) -> str:
 
     materials.assign(obj, lambda i, n, original: materials.build(
         obj, i, n, original, method, add_source, settings.keep_original, settings.mix))
+    for other in GROUPS.values():  # products that decorate every preview (shadow fields darken it)
+        decorate = getattr(other, "decorate", None)
+        if decorate is not None:
+            decorate(obj, scene)
     pv = obj.prt_preview
     if method == "NODES" and getattr(group, "world_frame", False):
         L = lighting.stored(scene)

@@ -23,12 +23,13 @@ from ..preview import sh_image
 from ..runner import write_result  # noqa: F401  (the one write path: products.write_result)
 from ..storage import helpers, metadata, owner
 from ..storage.writer import stores_baked, stores_on  # noqa: F401
-from . import ldprt, sh_transfer, sh_transfer_texel, volume_sh
+from . import ldprt, sh_transfer, sh_transfer_texel, shadow_field, volume_sh
 from .base import BlenderProduct
 
 DEFAULT_KIND = "sh_transfer"
 
-PRODUCTS = {p.kind: p for p in (sh_transfer.PRODUCT, volume_sh.PRODUCT, ldprt.PRODUCT, sh_transfer_texel.PRODUCT)}
+PRODUCTS = {p.kind: p for p in (sh_transfer.PRODUCT, volume_sh.PRODUCT, ldprt.PRODUCT, sh_transfer_texel.PRODUCT,
+                                 shadow_field.PRODUCT)}
 GROUPS = {k: p.preview for k, p in PRODUCTS.items()}       # kind -> preview node-group entry
 EXPORTERS = {k: p.exporter for k, p in PRODUCTS.items()}   # kind -> export.Exporter
 
