@@ -20,7 +20,7 @@ import time
 
 import bpy
 
-from . import engines, extract, runner, texel_cli, volume_cli
+from . import engine_export, engines, extract, runner, texel_cli, volume_cli
 from ..core import fileio
 
 PROG = "blender -c prt_bake"
@@ -119,6 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "(implies --preview; the file's render settings are left as they were)")
     volume_cli.add_arguments(p)
     texel_cli.add_arguments(p)
+    engine_export.add_arguments(p)  # --export DIR --engine E (addon/engine_export.py)
     return p
 
 
@@ -245,6 +246,10 @@ def _bake(argv, stop, temps) -> int:
                                           seed=args.seed)
     if mode == "interreflected" and settings["bounces"] == 0 and args.bounces is None:
         settings["bounces"] = 1
+    problem = engine_export.check(args, settings["order"])  # before the bake: folder, engine capacity
+    if problem:
+        _err(problem)
+        return EXIT_USAGE
     _info(f"baking {os.path.basename(path)}: order {settings['order']}, {settings['samples']} samples, "
           f"mode {settings['mode']}, bounces {settings['bounces']}"
           + (f", {args.ldprt} LDPRT lobe(s)" if args.ldprt else ""))
@@ -304,6 +309,18 @@ def _bake(argv, stop, temps) -> int:
             return EXIT_FAIL
         for _level, msg in vlog.messages():
             _info(msg)
+    stop.check()
+    if args.export is not None:
+        try:
+            objs = [bpy.data.objects[n] for n in written + extra if n in bpy.data.objects]
+            if vplan.volume is not None and vplan.volume not in objs:
+                objs.append(vplan.volume)
+            done = engine_export.export(context, objs, os.path.abspath(args.export),
+                                        os.path.splitext(os.path.basename(out))[0], args.engine, args.transfer_layout)
+        except (ValueError, OSError, RuntimeError) as ex:
+            _err(f"export to {args.export} failed: {ex}")
+            return EXIT_FAIL
+        _info(f"exported for {args.engine}: " + ", ".join(os.path.basename(f) for f in done["files"]))
     stop.check()
     png_tmp = None
     if png is not None:

@@ -269,7 +269,7 @@ def unreal_sh(coeffs) -> np.ndarray:
 # ---------------------------------------------------------------- capacity of engine layouts
 VEC4_FLOATS = 4
 GODOT_CUSTOM_FLOATS = 16          # _CUSTOM0..3, RGBA float each (Godot 4 glTF import)
-UNITY_UV_FLOATS = 8 * 4           # TEXCOORD0..7 as Vector4 (glTFast/UnityGLTF expose UVs only)
+UNITY_UV_FLOATS = 7 * 2           # glTF TEXCOORD_1..7 are VEC2 (TEXCOORD_0 is the UV map); importers expose UVs only
 
 
 def vertex_floats(order: int, layout: str) -> int:
@@ -287,7 +287,7 @@ def check_vertex_capacity(engine: str, order: int, layout: str) -> None:
     the transfer (never a silent truncation)."""
     need = vertex_floats(order, layout)
     cap = {"godot": (GODOT_CUSTOM_FLOATS, "_CUSTOM0..3 (16 floats)"),
-           "unity": (UNITY_UV_FLOATS, "TEXCOORD0..7 (32 floats)")}.get(engine)
+           "unity": (UNITY_UV_FLOATS, "TEXCOORD_1..7 (VEC2: 14 floats)")}.get(engine)
     if cap is None or need <= cap[0]:
         return
     fits = [f"--transfer-layout mono at order {o}" for o in range(order, 0, -1)

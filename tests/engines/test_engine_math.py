@@ -175,9 +175,10 @@ def test_engine_capacity_errors_name_the_option_that_fits():
         engines.check_vertex_capacity("godot", 4, "rgb")
     assert "16 floats" in str(err.value) and "48" in str(err.value)
     engines.check_vertex_capacity("godot", 3, "mono")        # 9 + 3 = 12 floats fit _CUSTOM0..3
-    engines.check_vertex_capacity("unity", 3, "rgb")         # 27 floats fit TEXCOORD0..7
-    with pytest.raises(ValueError, match="TEXCOORD"):
-        engines.check_vertex_capacity("unity", 4, "rgb")
+    engines.check_vertex_capacity("unity", 3, "mono")        # 12 floats fit TEXCOORD_1..7 (VEC2)
+    with pytest.raises(ValueError, match="TEXCOORD_1..7.*--transfer-layout mono at order 3"):
+        engines.check_vertex_capacity("unity", 3, "rgb")
+    engines.check_vertex_capacity("threejs", 8, "rgb")       # custom attributes: no such limit
     with pytest.raises(ValueError, match="gltf, threejs, unity, godot, unreal"):
         engines.get("cryengine")
 

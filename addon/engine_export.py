@@ -1,0 +1,147 @@
+"""Engine export: ``prt-bake … --export DIR [--engine E]`` and *Export PRT Bake*'s engine choice.
+
+Into ``DIR`` (checked writable before the bake), for the baked objects and volumes:
+
+- ``<stem>.glb``: Blender's glTF exporter (``addon/export.py``), then :func:`core.gltf_prt.rewrite`:
+  transfer in the engine's frame and basis, ``_PRT_VERTEX`` index map, the vendor extension
+  ``PRTBAKER_radiance_transfer`` (schema in ``docs/schema/``), compact layouts on request;
+  ``<stem>.json`` (sidecar, with an ``engine`` section), ``<stem>.<object>.npz`` /
+  ``.ldprt.npz`` (the project's own layout, Blender object frame);
+- ``<volume>.volume.npz`` per probe volume (``core.volume_ops.Volume``: what ``core.cli probe``
+  reads; Blender frame) and, per engine, ``<volume>.three.json`` / ``.unity.json`` /
+  ``.godot.json`` / ``.unreal.json`` (``core/engine_files.py``);
+- texel bakes: their EXR export (``addon/texel_export.py``, object frame, unchanged).
+
+The conversions themselves live in ``core/engines.py``; ``docs/engines.md`` describes them.
+"""
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+
+from ..core import engine_files, engines, fileio, gltf_prt
+
+LAYOUTS = ("rgb", "mono")
+
+
+def add_arguments(p):
+    g = p.add_argument_group("engine export")
+    g.add_argument("--export", metavar="DIR", default=None,
+                   help="after the bake, export every baked product into DIR for an engine (docs/engines.md)")
+    g.add_argument("--engine", choices=engines.EXPORT_ENGINES, default="gltf",
+                   help="the engine whose frame, handedness, units and SH layout the export uses (default gltf)")
+    g.add_argument("--transfer-layout", choices=LAYOUTS, default="rgb",
+                   help="vertex transfer in the glTF: rgb (3 x n^2 floats) or mono (n^2 floats + albedo; "
+                        "packed into _CUSTOM0..3 for Godot, TEXCOORD_n for Unity)")
+
+
+def check(args, order: int) -> str | None:
+    """Why ``--export`` cannot work (before any bake), or None."""
+    if args.export is None:
+        for opt, val, default in (("--engine", args.engine, "gltf"), ("--transfer-layout", args.transfer_layout, "rgb")):
+            if val != default:
+                return f"{opt} needs --export DIR"
+        return None
+    folder = os.path.abspath(args.export)
+    if os.path.exists(folder) and not os.path.isdir(folder):
+        return f"--export {args.export}: is not a folder"
+    problem = fileio.writable_dir_problem(folder if os.path.isdir(folder) else os.path.dirname(folder) or ".",
+                                          is_dir=True)
+    if problem:
+        return f"--export {args.export}: {problem}"
+    try:
+        engines.check_vertex_capacity(args.engine, order, args.transfer_layout)
+    except ValueError as ex:
+        return f"--engine {args.engine}: {ex}"
+    return None
+
+
+def _lighting(scene):
+    from . import lighting
+
+    L = lighting.stored(scene)
+    if L is None:
+        L, _src, _log = lighting.update_scene(scene)
+    return np.asarray(L, dtype=np.float64)
+
+
+def export(context, objects, folder: str, stem: str, engine: str = "gltf", layout: str = "rgb", log=None) -> dict:
+    """Write the engine export of ``objects`` (meshes and volume objects) into ``folder``.
+    Returns ``{"files": [...], ...}``; ``ValueError`` for what cannot be exported."""
+    from . import export as exp
+    from . import products, volume_export
+
+    os.makedirs(folder, exist_ok=True)
+    eng = engines.get(engine)
+    light = _lighting(context.scene)
+    files = []
+    meshes = [o for o in objects if products.is_baked(o, "sh_transfer")]
+    if meshes:
+        base = os.path.join(folder, stem + ".json")
+        side = exp.export(context, meshes, base, npz=True, gltf=True, gltf_format="GLB", log=log)
+        glb = side["paths"]["gltf"]
+        info, kinds = {}, {"sh_transfer"}
+        depsgraph = context.evaluated_depsgraph_get()
+        for obj in meshes:
+            data = exp.object_arrays(obj, depsgraph)
+            engines.check_vertex_capacity(engine, data["order"], layout)
+            ld = None
+            if products.is_baked(obj, "ldprt"):
+                m = products.get("ldprt").writer.read(obj)["zh"]
+                ld = {"order": int(m.shape[2]), "lobes": int(m.shape[1])}
+                kinds.add("ldprt")
+            info[obj.name] = {"order": data["order"], "positions": data["positions"], "transfer": data["transfer"],
+                              "ldprt": ld}
+        with open(glb, "rb") as fh:
+            raw = fh.read()
+        out = gltf_prt.rewrite(raw, eng, info, layout=layout, lighting=engines.convert_sh(light[:64], eng),
+                               products=kinds)
+        with fileio.atomic_write(glb, "wb") as fh:
+            fh.write(out)
+        side["engine"] = {**eng.describe(), "gltf_extension": gltf_prt.EXTENSION, "layout": layout,
+                          "note": "the .glb holds the transfer in this engine's frame and basis; the .npz files "
+                                  "keep the project's own layout (Blender object frame, CS phase)"}
+        side.pop("paths", None)
+        with fileio.atomic_write(os.path.join(folder, stem + ".json"), "w", encoding="utf-8") as fh:
+            json.dump(side, fh, indent=1)
+        files += [glb, os.path.join(folder, stem + ".json")]
+    vols = [o for o in objects if products.is_baked(o, "volume_sh")]
+    for obj in vols:
+        files += _export_volume(obj, folder, eng, light, volume_export)
+    texels = [o for o in objects if products.is_baked(o, "sh_transfer_texel")]
+    if texels:
+        from . import texel_export
+
+        texel_export.export(context, texels, os.path.join(folder, stem), log=log)
+    if not (meshes or vols or texels):
+        raise ValueError("none of the objects has a PRT bake to export")
+    if log is not None:
+        log.info(f"Exported for {engine}: " + ", ".join(os.path.basename(f) for f in files))
+    return {"files": files, "engine": engine}
+
+
+def _export_volume(obj, folder, eng, light, volume_export) -> list[str]:
+    from ..core import sh, volume, volume_ops
+    from .export import safe_name
+
+    data = volume_export.volume_arrays(obj)
+    meta, side = data["meta"], data["sidecar"]
+    vmeta = {**side.get("bake", {}), "product": "volume_sh", "bounds": meta["bounds"],
+             "resolution": meta["resolution"], "order": meta["order"], "order_in": meta["order_in"],
+             "convention": side.get("convention") or sh.convention()}
+    vol = volume_ops.Volume(vmeta, data["matrix"], data["validity"], data["valid"], data["offset"])
+    name = safe_name(obj.name)
+    path = os.path.join(folder, f"{name}.volume.npz")
+    with fileio.atomic_path(path) as tmp:
+        vol.save(tmp)
+    out = [path]
+    if eng.name in engine_files.SUFFIX:
+        pts = volume.grid_points(meta["bounds"], meta["resolution"])
+        doc = engine_files.volume_document(eng.name, obj.name, pts, meta["resolution"], vol.matrices(),
+                                           vol.valid, light)
+        jpath = os.path.join(folder, name + engine_files.SUFFIX[eng.name])
+        engine_files.write(jpath, doc)
+        out.append(jpath)
+    return out

@@ -1,0 +1,121 @@
+"""``prt-bake … --export DIR --engine E``: the engine export contract (docs/engines.md), checked
+as written: a validator-clean .glb whose transfer is in the engine's frame (compared with the
+bake's own npz converted by an independent route), the vendor extension, the index map back to
+the bake's vertices, a volume npz that ``core.cli probe`` reads and the three.js probe file."""
+import importlib
+import json
+import pathlib
+import subprocess
+import sys
+
+import bpy
+import numpy as np
+import pytest
+
+import preview_scenes as PS
+import volume_scenes as V
+from test_export import NODE_PREFIX, SCRIPT, _ensure_validator
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture
+def cli(addon):
+    return importlib.import_module(addon.__name__ + ".addon.cli")
+
+
+@pytest.fixture
+def core(addon):
+    return lambda name: importlib.import_module(f"{addon.__name__}.core.{name}")
+
+
+@pytest.fixture
+def scene_file(addon, clean_scene, tmp_path):
+    V.wall_scene(addon, clean_scene, spheres={})
+    V.volume_settings(bpy.data.objects["Volume"], samples=16, surface_samples=8, order_in=3, bounces=0)
+    PS.hdri_world(clean_scene, "studio.exr", rotation=(0.0, 0.0, 0.7))
+    path = tmp_path / "scene.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    return path
+
+
+def _glb(core, path):
+    return core("gltf_prt").Glb(path.read_bytes())
+
+
+def test_export_threejs_contract(cli, core, scene_file, tmp_path):
+    out, folder = tmp_path / "baked.blend", tmp_path / "engine"
+    code = cli.cli_bake([str(scene_file), "--objects", "Ground,Wall", "--order", "3", "--samples", "16",
+                         "--ldprt", "1", "--volume", "Volume", "--order-in", "3", "--output", str(out),
+                         "--export", str(folder), "--engine", "threejs"])
+    assert code == 0
+    engines = core("engines")
+    glb_path = folder / "baked.glb"
+    # Khronos validator: no errors, no warnings (infos: unused TANGENT/TEXCOORD, the unknown extension)
+    node = _ensure_validator()
+    proc = subprocess.run([node, str(SCRIPT), str(NODE_PREFIX), str(glb_path)], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    issues = json.loads(proc.stdout)["issues"]
+    assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, json.dumps(issues["messages"][:10], indent=1)
+    glb = _glb(core, glb_path)
+    ext = glb.doc["extensions"]["PRTBAKER_radiance_transfer"]
+    assert "PRTBAKER_radiance_transfer" in glb.doc["extensionsUsed"]
+    assert ext["engine"]["engine"] == "threejs" and ext["convention"]["condon_shortley_phase"] is False
+    assert set(ext["products"]) == {"sh_transfer", "ldprt"}
+    side = json.loads((folder / "baked.json").read_text())
+    npz = {e["name"]: np.load(folder / e["npz"]) for e in side["objects"]}
+    seen = set()
+    for node_ in glb.doc["nodes"]:
+        if node_.get("name") not in npz:
+            continue
+        data = npz[node_["name"]]
+        for prim in glb.doc["meshes"][node_["mesh"]]["primitives"]:
+            pext = prim["extensions"]["PRTBAKER_radiance_transfer"]
+            attrs = prim["attributes"]
+            vmap = glb.read(attrs[pext["vertex_map"]])[:, 0].astype(np.int64)
+            pos = glb.read(attrs["POSITION"])
+            # the map points at the bake vertex at the same place (glTF (x, z, -y) of Blender's)
+            back = np.stack([pos[:, 0], -pos[:, 2], pos[:, 1]], 1)
+            np.testing.assert_array_equal(back, data["positions"][vmap])
+            T = core("gltf_prt").read_transfer(glb, attrs, pext["order"])
+            # independent route: rotate each bake vertex's transfer with the SH rotation of the
+            # frame change (sh_rotate's general matrix) and flip the odd-|m| signs
+            R = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
+            Dm = core("sh_rotate").rotation_matrix(R, 3) * engines.cs_signs(3)[:, None]
+            want = np.einsum("ij,vjc->vic", Dm, data["transfer"][vmap].astype(np.float64))
+            np.testing.assert_allclose(T, want, atol=1e-6)
+            assert pext["ldprt"]["lobes"] == 1
+            if "_PRT_LDPRT_ERROR" in attrs:
+                assert pext["ldprt"]["error"] == "_PRT_LDPRT_ERROR"
+            seen.add(node_["name"])
+    assert seen == {"Ground", "Wall"}
+    # volume: the project's npz (core.cli probe reads it) and the three.js file
+    vnpz = folder / "Volume.volume.npz"
+    probe = subprocess.run([sys.executable, "-m", "core.cli", "probe", str(vnpz), "--env",
+                            str(PS.studio_light("studio.exr")), "--at", "0,0,0.8"], cwd=ROOT,
+                           capture_output=True, text=True, timeout=120)
+    assert probe.returncode == 0, probe.stderr
+    assert len(json.loads(probe.stdout)["probes"][0]["coefficients"]) == 9
+    three = json.loads((folder / "Volume.three.json").read_text())
+    vol = core("volume_ops").Volume.load(vnpz)
+    pts = core("volume").grid_points(vol.metadata["bounds"], vol.metadata["resolution"])
+    np.testing.assert_allclose(three["positions"], np.stack([pts[:, 0], pts[:, 2], -pts[:, 1]], 1), atol=1e-6)
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    L = importlib.import_module(cli.__name__.rsplit(".", 1)[0] + ".lighting").stored(bpy.context.scene, 3)
+    R = vol.relight(L).reshape(len(pts), 9, 3)
+    for p in (0, len(pts) // 2, len(pts) - 1):
+        # three.js's own layout of the same probe: rotate then drop the CS sign, coefficient-major
+        R3 = (Dm @ R[p].astype(np.float64)).reshape(27)
+        np.testing.assert_allclose(three["sh"][p], R3, atol=2e-6 * max(1.0, np.abs(R3).max()))
+    assert len(three["matrices"]) == len(pts) and np.array(three["matrices"][0]).shape == (9, 9, 3)
+
+
+def test_engine_that_cannot_hold_the_transfer_is_refused_before_the_bake(cli, scene_file, tmp_path, capsys):
+    out, folder = tmp_path / "baked.blend", tmp_path / "engine"
+    code = cli.cli_bake([str(scene_file), "--objects", "Ground", "--order", "4", "--samples", "4",
+                         "--output", str(out), "--export", str(folder), "--engine", "godot"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "--transfer-layout mono" in err and "_CUSTOM0..3" in err
+    assert not out.exists() and not folder.exists()
