@@ -109,6 +109,38 @@ def test_export_threejs_contract(cli, core, scene_file, tmp_path):
         R3 = (Dm @ R[p].astype(np.float64)).reshape(27)
         np.testing.assert_allclose(three["sh"][p], R3, atol=2e-6 * max(1.0, np.abs(R3).max()))
     assert len(three["matrices"]) == len(pts) and np.array(three["matrices"][0]).shape == (9, 9, 3)
+    _threejs_runtime_relights_like_the_core(core, folder, side, npz, L, vol, pts, three)
+
+
+def _threejs_runtime_relights_like_the_core(core, folder, side, npz, L, vol, pts, three):
+    """runtimes/threejs/prt.js on the file as three.js's GLTFLoader reads it, against core.relight
+    on the bake's npz (lighting turned into each object's frame by core.frames)."""
+    sys.path.insert(0, str(ROOT))
+    from tests.engines.nodeenv import run_node
+
+    engines, frames = core("engines"), core("frames")
+    L3 = engines.threejs_sh3(L)                    # the scene light as three.js holds it
+    out = run_node(ROOT / "tests" / "engines" / "three_relight.mjs",
+                   {"glb": str(folder / "baked.glb"), "light": L3.tolist(), "ldprt": True,
+                    "volume": str(folder / "Volume.three.json"), "at": [three["positions"][5]]},
+                   extra_files=[(ROOT / "runtimes" / "threejs" / "prt.js", "prt.js")])
+    by = {e["name"]: e for e in side["objects"]}
+    for name, got in out["meshes"].items():
+        R = frames.world_rotation(np.array(by[name]["matrix_world"]))
+        L_obj = frames.sh_to_frame(L, R)
+        want = core("relight").exit_radiance(npz[name]["transfer"], L_obj)
+        vmap = np.array(got["vertex"], dtype=np.int64)
+        rad = np.array(got["radiance"]).reshape(-1, 3)
+        np.testing.assert_allclose(rad, want[vmap], atol=2e-5 * np.abs(want).max())
+        ld = np.load(folder / by[name]["ldprt"]["npz"])
+        want_ld = core("ldprt").exit_radiance(ld["axes"], ld["zh"], L_obj)
+        # the glTF's own TANGENT frame rebuilds the axis (at UV seams the exporter's split
+        # vertices carry their own tangents: compare away from them, as docs/ldprt.md says)
+        got_ld = np.array(got["ldprt"]).reshape(-1, 3)
+        close = np.abs(got_ld - want_ld[vmap]).max(axis=1) <= 2e-3 * np.abs(want_ld).max()
+        assert close.mean() > 0.9, close.mean()
+    np.testing.assert_allclose(np.array(out["probes"]), np.array(three["sh"]), atol=1e-5)
+    np.testing.assert_allclose(out["lookup"][0], three["sh"][5], atol=1e-5)
 
 
 def test_engine_that_cannot_hold_the_transfer_is_refused_before_the_bake(cli, scene_file, tmp_path, capsys):

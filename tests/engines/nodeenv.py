@@ -1,4 +1,4 @@
-"""The test-only npm packages (tests/engines/package.json + package-lock.json), installed with
+"""The three.js runtime's npm package (runtimes/threejs/package.json + package-lock.json), installed with
 ``npm ci`` into build/engines-node (gitignored), and a way to run a node script there."""
 import json
 import pathlib
@@ -8,6 +8,7 @@ import subprocess
 import pytest
 
 HERE = pathlib.Path(__file__).resolve().parent
+PACKAGE = HERE.parents[1] / "runtimes" / "threejs"   # package.json + package-lock.json (three)
 ROOT = HERE.parents[1]
 PREFIX = ROOT / "build" / "engines-node"
 
@@ -18,12 +19,12 @@ def ensure_three() -> pathlib.Path:
     if npm is None or node is None:
         pytest.skip("node/npm are not installed: cannot run three.js")
     PREFIX.mkdir(parents=True, exist_ok=True)
-    lock = (HERE / "package-lock.json").read_bytes()
+    lock = (PACKAGE / "package-lock.json").read_bytes()
     stamp = PREFIX / ".lock-installed"
     if not (stamp.is_file() and stamp.read_bytes() == lock
             and (PREFIX / "node_modules" / "three" / "package.json").is_file()):
         for name in ("package.json", "package-lock.json"):
-            shutil.copyfile(HERE / name, PREFIX / name)
+            shutil.copyfile(PACKAGE / name, PREFIX / name)
         proc = subprocess.run([npm, "ci", "--no-audit", "--no-fund"], cwd=PREFIX, capture_output=True,
                               text=True, timeout=300)
         assert proc.returncode == 0, f"npm ci (three.js) failed:\n{proc.stdout}\n{proc.stderr}"
