@@ -3,6 +3,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
+bash scripts/setup_engines.sh   # mono-mcs, chromium, three.js (engine tests; skip without them)
 export HOME="${PRT_TEST_HOME:-$(mktemp -d)}"   # keep Blender's user config out of the real home
 .venv/bin/python -m pytest -q "$@"
 # Blender 4.5 LTS smoke (the manifest promises 4.2+): installs the built zip into bpy 4.5 / Python 3.11.
