@@ -67,6 +67,29 @@ def _lighting(scene):
     return np.asarray(L, dtype=np.float64)
 
 
+def _camera(scene, eng):
+    """The scene camera for viewers (``None`` without one)."""
+    import math
+
+    cam = scene.camera
+    if cam is None or cam.type != "CAMERA":
+        return None
+    r = scene.render
+    w, h = r.resolution_x * r.pixel_aspect_x, r.resolution_y * r.pixel_aspect_y
+    aspect = w / h
+    data = cam.data
+    fit = data.sensor_fit if data.sensor_fit != "AUTO" else ("HORIZONTAL" if w >= h else "VERTICAL")
+    if data.type == "ORTHO":
+        height = data.ortho_scale / aspect if fit == "HORIZONTAL" else data.ortho_scale
+        return gltf_prt.camera_section(cam.matrix_world, "orthographic", aspect, ortho_height=height,
+                                       clip=(data.clip_start, data.clip_end), engine=eng)
+    sensor = data.sensor_width if fit == "HORIZONTAL" or data.sensor_fit == "AUTO" else data.sensor_height
+    half = math.atan(sensor / 2.0 / data.lens)
+    yfov = 2.0 * math.atan(math.tan(half) / aspect) if fit == "HORIZONTAL" else 2.0 * half
+    return gltf_prt.camera_section(cam.matrix_world, "perspective", aspect, yfov=yfov,
+                                   clip=(data.clip_start, data.clip_end), engine=eng)
+
+
 def export(context, objects, folder: str, stem: str, engine: str = "gltf", layout: str = "rgb", log=None) -> dict:
     """Write the engine export of ``objects`` (meshes and volume objects) into ``folder``.
     Returns ``{"files": [...], ...}``; ``ValueError`` for what cannot be exported."""
@@ -97,7 +120,7 @@ def export(context, objects, folder: str, stem: str, engine: str = "gltf", layou
         with open(glb, "rb") as fh:
             raw = fh.read()
         out = gltf_prt.rewrite(raw, eng, info, layout=layout, lighting=engines.convert_sh(light[:64], eng),
-                               products=kinds)
+                               products=kinds, camera=_camera(context.scene, eng))
         with fileio.atomic_write(glb, "wb") as fh:
             fh.write(out)
         side["engine"] = {**eng.describe(), "gltf_extension": gltf_prt.EXTENSION, "layout": layout,

@@ -172,7 +172,27 @@ def pack_floats(values, width: int) -> list[np.ndarray]:
     return [pad[:, width * i: width * (i + 1)] for i in range(k)]
 
 
-def root_extension(engine, layout: str, lighting=None, products=()) -> dict:
+def camera_section(matrix_world, camera_type: str, aspect: float, yfov: float = None, ortho_height: float = None,
+                   clip=(0.01, 1000.0), engine="gltf") -> dict:
+    """The scene camera in the engine frame (three.js/glTF cameras look down local -Z with +Y
+    up, as Blender's do): a column-major 4×4 world matrix, the vertical field of view (radians)
+    or the orthographic height, the aspect ratio."""
+    eng = engines.get(engine) if isinstance(engine, str) else engine
+    M = np.asarray(matrix_world, dtype=np.float64)
+    R = M[:3, :3] / np.linalg.norm(M[:3, :3], axis=0)
+    out = np.eye(4)
+    out[:3, :3] = eng.frame @ R
+    out[:3, 3] = engines.convert_positions(M[:3, 3], eng)
+    cam = {"type": camera_type, "matrix": out.T.reshape(-1).tolist(), "aspect": float(aspect),
+           "near": float(clip[0]), "far": float(clip[1])}
+    if camera_type == "orthographic":
+        cam["height"] = float(ortho_height)
+    else:
+        cam["yfov"] = float(yfov)
+    return cam
+
+
+def root_extension(engine, layout: str, lighting=None, products=(), camera=None) -> dict:
     eng = engines.get(engine) if isinstance(engine, str) else engine
     ext = {
         "version": EXTENSION_VERSION, "schema": SCHEMA, "generator": "PRT Baker",
@@ -199,6 +219,8 @@ def root_extension(engine, layout: str, lighting=None, products=()) -> dict:
         "vertex_map": f"SCALAR FLOAT {VERTEX_ATTR}: the bake vertex (row of the export's npz) of each "
                       "glTF vertex, an exact integer (< 2^24)",
     }
+    if camera is not None:
+        ext["camera"] = camera
     if lighting is not None:
         ext["lighting"] = {"frame": "engine world", "coefficients": np.round(np.asarray(lighting, float), 9).tolist(),
                            "note": "the scene's world lighting at export, radiance SH converted with the engine's "
@@ -206,7 +228,8 @@ def root_extension(engine, layout: str, lighting=None, products=()) -> dict:
     return ext
 
 
-def rewrite(data: bytes, engine, objects: dict, *, layout: str = "rgb", lighting=None, products=()) -> bytes:
+def rewrite(data: bytes, engine, objects: dict, *, layout: str = "rgb", lighting=None, products=(),
+            camera=None) -> bytes:
     """Convert a Blender-exported ``.glb`` (see the module doc). ``objects``: node name →
     ``{"order", "positions" (V, 3) object space, "transfer" (V, n², 3) object space,
     "ldprt": {"order", "lobes"} or None}``. Returns the new file's bytes."""
@@ -251,7 +274,7 @@ def rewrite(data: bytes, engine, objects: dict, *, layout: str = "rgb", lighting
             done.append(node["name"])
     if not done:
         raise ValueError("the glTF holds no PRT transfer attributes of the baked objects")
-    doc.setdefault("extensions", {})[EXTENSION] = root_extension(eng, layout, lighting, products)
+    doc.setdefault("extensions", {})[EXTENSION] = root_extension(eng, layout, lighting, products, camera)
     used = doc.setdefault("extensionsUsed", [])
     if EXTENSION not in used:
         used.append(EXTENSION)
