@@ -269,7 +269,7 @@ def unreal_sh(coeffs) -> np.ndarray:
 # ---------------------------------------------------------------- capacity of engine layouts
 VEC4_FLOATS = 4
 GODOT_CUSTOM_FLOATS = 16          # _CUSTOM0..3, RGBA float each (Godot 4 glTF import)
-UNITY_UV_FLOATS = 7 * 2           # glTF TEXCOORD_1..7 are VEC2 (TEXCOORD_0 is the UV map); importers expose UVs only
+UNITY_UV_FLOATS = 7 * 2           # glTF TEXCOORD_1..7 are VEC2 (TEXCOORD_0: the UV map); Unity imports UV0..7 only
 
 
 def vertex_floats(order: int, layout: str) -> int:

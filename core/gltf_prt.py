@@ -283,9 +283,8 @@ def rewrite(data: bytes, engine, objects: dict, *, layout: str = "rgb", lighting
 
 def _pack_mono(glb: Glb, attrs: dict, engine: str, mono, albedo) -> list[str]:
     flat = np.concatenate([mono, albedo], axis=1)
-    if engine == "unity":  # glTF TEXCOORD_n are VEC2; TEXCOORD_0 stays the artist's UV map
+    if engine == "unity":  # glTF TEXCOORD_n are VEC2: the first free sets (the UV maps stay first)
         first = 1 + max([int(a.split("_")[1]) for a in attrs if a.startswith("TEXCOORD_")], default=-1)
-        first = max(first, 1)
         names = []
         for i, block in enumerate(pack_floats(flat, 2)):
             name = f"TEXCOORD_{first + i}"

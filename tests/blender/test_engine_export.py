@@ -151,3 +151,36 @@ def test_engine_that_cannot_hold_the_transfer_is_refused_before_the_bake(cli, sc
     assert code == 2
     assert "--transfer-layout mono" in err and "_CUSTOM0..3" in err
     assert not out.exists() and not folder.exists()
+
+
+@pytest.mark.parametrize("engine, prefix, width", [("godot", "_CUSTOM", 4), ("unity", "TEXCOORD_", 2)])
+def test_compact_mono_layout_for_engines_that_import_few_attributes(cli, core, scene_file, tmp_path, engine,
+                                                                    prefix, width):
+    out, folder = tmp_path / "baked.blend", tmp_path / "engine"
+    assert cli.cli_bake([str(scene_file), "--objects", "Ground,Wall", "--order", "3", "--samples", "8",
+                         "--output", str(out), "--export", str(folder), "--engine", engine,
+                         "--transfer-layout", "mono"]) == 0
+    node = _ensure_validator()
+    proc = subprocess.run([node, str(SCRIPT), str(NODE_PREFIX), str(folder / "baked.glb")], capture_output=True,
+                          text=True, timeout=120)
+    issues = json.loads(proc.stdout)["issues"]
+    assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, json.dumps(issues["messages"][:10], indent=1)
+    glb = _glb(core, folder / "baked.glb")
+    engines = core("engines")
+    side = json.loads((folder / "baked.json").read_text())
+    assert side["engine"]["engine"] == engine and side["engine"]["layout"] == "mono"
+    npz = {e["name"]: np.load(folder / e["npz"]) for e in side["objects"]}
+    for node_ in glb.doc["nodes"]:
+        if node_.get("name") not in npz:
+            continue
+        for prim in glb.doc["meshes"][node_["mesh"]]["primitives"]:
+            pext = prim["extensions"]["PRTBAKER_radiance_transfer"]
+            names = pext["mono"]["attributes"]
+            assert all(n.startswith(prefix) for n in names) and len(names) == -(-12 // width)
+            packed = np.concatenate([glb.read(prim["attributes"][n]) for n in names], axis=1)[:, :12]
+            vmap = glb.read(prim["attributes"]["_PRT_VERTEX"])[:, 0].astype(np.int64)
+            T = engines.convert_transfer(npz[node_["name"]]["transfer"][vmap], engine).astype(np.float64)
+            mono, albedo = packed[:, :9], packed[:, 9:12]
+            # grey bake (no material): mono x albedo is the transfer, albedo the default 0.8 grey
+            np.testing.assert_allclose(mono[:, :, None] * albedo[:, None, :], T, atol=1e-6)
+            assert pext["mono"]["max_relative_error"] < 1e-5
