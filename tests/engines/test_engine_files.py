@@ -42,3 +42,35 @@ def test_godot_tetrahedra_fill_the_grid_box():
     assert np.all(np.abs(vol) > 1e-9)                     # none degenerate
     box = np.prod(np.array(BOUNDS[3:]) - np.array(BOUNDS[:3]))
     np.testing.assert_allclose(np.abs(vol).sum(), box, rtol=1e-9)   # they tile the box
+
+
+def _check(schema, value, path="$"):
+    """The subset of JSON Schema the extension's schema uses (required, properties, type, enum, const)."""
+    types = {"object": dict, "array": list, "string": str, "boolean": bool, "integer": int, "number": (int, float)}
+    if "type" in schema:
+        assert isinstance(value, types[schema["type"]]), f"{path}: expected {schema['type']}"
+    if "enum" in schema:
+        assert value in schema["enum"], f"{path}: {value!r} not in {schema['enum']}"
+    if "const" in schema:
+        assert value == schema["const"], path
+    for key in schema.get("required", []):
+        assert key in value, f"{path}: missing {key}"
+    for key, sub in schema.get("properties", {}).items():
+        if isinstance(value, dict) and key in value:
+            _check(sub, value[key], f"{path}.{key}")
+    if "items" in schema and isinstance(value, list):
+        for i, v in enumerate(value):
+            _check(schema["items"], v, f"{path}[{i}]")
+
+
+def test_extension_follows_its_schema():
+    import json
+    import pathlib
+
+    from core import gltf_prt
+
+    schema = json.loads((pathlib.Path(__file__).resolve().parents[2] / gltf_prt.SCHEMA).read_text())
+    for eng in engines.EXPORT_ENGINES:
+        cam = gltf_prt.camera_section(np.eye(4), "perspective", 1.5, yfov=0.7, engine=eng)
+        ext = gltf_prt.root_extension(eng, "rgb", lighting=np.zeros((9, 3)), products={"sh_transfer"}, camera=cam)
+        _check(schema, json.loads(json.dumps(ext)))
