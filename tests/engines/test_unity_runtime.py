@@ -31,14 +31,43 @@ def _sample_sh9(u, n):
     return out
 
 
-def test_unity_script_relights_probes_like_core_cli(tmp_path):
+@pytest.fixture(scope="module")
+def unity_exe(tmp_path_factory):
     mcs, mono = shutil.which("mcs"), shutil.which("mono")
     if mcs is None or mono is None:
         pytest.skip("Mono is not installed (bash scripts/setup_engines.sh installs mono-mcs)")
-    exe = tmp_path / "prt_unity.exe"
+    exe = tmp_path_factory.mktemp("unity") / "prt_unity.exe"
     srcs = [ROOT / "runtimes" / "unity" / "PrtBaker.cs", *sorted((HERE / "unity_stubs").glob("*.cs"))]
     proc = subprocess.run([mcs, "-nologo", f"-out:{exe}", *map(str, srcs)], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    return mono, exe
+
+
+def test_unity_script_relights_vertex_transfer_like_core_cli(tmp_path, unity_exe):
+    mono, exe = unity_exe
+    bake, relit = tmp_path / "T.npz", tmp_path / "R.npz"
+    for cmd in (["bake", str(ROOT / "tests" / "data" / "spot.obj"), "--order", "3", "--samples", "16", "--out", str(bake)],
+                ["relight", str(bake), "--env", str(ENV), "--out", str(relit)]):
+        p = subprocess.run([sys.executable, "-m", "core.cli", *cmd], cwd=ROOT, capture_output=True, text=True, timeout=300)
+        assert p.returncode == 0, p.stderr
+    b, r = np.load(bake), np.load(relit)
+    name = [k for k in b.files if k.endswith("/transfer")][0]
+    T = b[name]
+    want = r[name.replace("/transfer", "/radiance")]
+    proj = subprocess.run([sys.executable, "-m", "core.cli", "project", str(ENV), "--order", "3"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+    L = np.array(json.loads(proj.stdout)["coefficients"])
+    Tu = engines.convert_transfer(T, "unity")             # what the export writes for Unity
+    inp = tmp_path / "in.txt"
+    inp.write_text(" ".join(map(repr, [len(T), 9, *Tu.ravel().tolist(), *engines.unity_sh_l2(L).ravel().tolist()])))
+    run = subprocess.run([mono, str(exe), str(inp), "vertices"], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    got = np.array(run.stdout.split(), dtype=np.float64).reshape(-1, 3)
+    np.testing.assert_allclose(got, want, atol=1e-5 * np.abs(want).max())
+
+
+def test_unity_script_relights_probes_like_core_cli(tmp_path, unity_exe):
+    mono, exe = unity_exe
     # a volume with arbitrary (non-symmetric) transfer matrices, in the project's convention
     rng = np.random.default_rng(5)
     G = (3, 2, 2)
