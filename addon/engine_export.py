@@ -92,56 +92,61 @@ def _camera(scene, eng):
 
 def export(context, objects, folder: str, stem: str, engine: str = "gltf", layout: str = "rgb", log=None) -> dict:
     """Write the engine export of ``objects`` (meshes and volume objects) into ``folder``.
-    Returns ``{"files": [...], ...}``; ``ValueError`` for what cannot be exported."""
+    Every check runs before the first file is written, and the files are written into a stage
+    inside ``folder`` and moved in only when all are complete (a failed export leaves ``folder``
+    as it was). Returns ``{"files": [...], "engine": ...}``; ``ValueError`` for what cannot be exported."""
     from . import export as exp
     from . import products, volume_export
 
-    os.makedirs(folder, exist_ok=True)
     eng = engines.get(engine)
-    light = _lighting(context.scene)
-    files = []
     meshes = [o for o in objects if products.is_baked(o, "sh_transfer")]
-    if meshes:
-        base = os.path.join(folder, stem + ".json")
-        side = exp.export(context, meshes, base, npz=True, gltf=True, gltf_format="GLB", log=log)
-        glb = side["paths"]["gltf"]
-        info, kinds = {}, {"sh_transfer"}
-        depsgraph = context.evaluated_depsgraph_get()
-        for obj in meshes:
-            data = exp.object_arrays(obj, depsgraph)
-            engines.check_vertex_capacity(engine, data["order"], layout)
-            ld = None
-            if products.is_baked(obj, "ldprt"):
-                m = products.get("ldprt").writer.read(obj)["zh"]
-                ld = {"order": int(m.shape[2]), "lobes": int(m.shape[1])}
-                kinds.add("ldprt")
-            info[obj.name] = {"order": data["order"], "positions": data["positions"], "transfer": data["transfer"],
-                              "ldprt": ld}
-        with open(glb, "rb") as fh:
-            raw = fh.read()
-        out = gltf_prt.rewrite(raw, eng, info, layout=layout, lighting=engines.convert_sh(light[:64], eng),
-                               products=kinds, camera=_camera(context.scene, eng))
-        with fileio.atomic_write(glb, "wb") as fh:
-            fh.write(out)
-        side["engine"] = {**eng.describe(), "gltf_extension": gltf_prt.EXTENSION, "layout": layout,
-                          "note": "the .glb holds the transfer in this engine's frame and basis; the .npz files "
-                                  "keep the project's own layout (Blender object frame, CS phase)"}
-        side.pop("paths", None)
-        with fileio.atomic_write(os.path.join(folder, stem + ".json"), "w", encoding="utf-8") as fh:
-            json.dump(side, fh, indent=1)
-        files += [glb, os.path.join(folder, stem + ".json")]
     vols = [o for o in objects if products.is_baked(o, "volume_sh")]
-    for obj in vols:
-        files += _export_volume(obj, folder, eng, light, volume_export)
     texels = [o for o in objects if products.is_baked(o, "sh_transfer_texel")]
-    if texels:
-        from . import texel_export
-
-        texel_export.export(context, texels, os.path.join(folder, stem), log=log)
     if not (meshes or vols or texels):
         raise ValueError("none of the objects has a PRT bake to export")
+    info, kinds = {}, {"sh_transfer"}
+    depsgraph = context.evaluated_depsgraph_get()
+    for obj in meshes:
+        data = exp.object_arrays(obj, depsgraph)
+        engines.check_vertex_capacity(engine, data["order"], layout)
+        ld = None
+        if products.is_baked(obj, "ldprt"):
+            m = products.get("ldprt").writer.read(obj)["zh"]
+            ld = {"order": int(m.shape[2]), "lobes": int(m.shape[1])}
+            kinds.add("ldprt")
+        info[obj.name] = {"order": data["order"], "positions": data["positions"], "transfer": data["transfer"],
+                          "ldprt": ld}
+    light = _lighting(context.scene)
+    os.makedirs(folder, exist_ok=True)
+    names = []
+    with fileio.staged_dir(folder) as stage:
+        if meshes:
+            side = exp.export(context, meshes, os.path.join(stage, stem + ".json"), npz=True, gltf=True,
+                              gltf_format="GLB", log=log)
+            glb = side["paths"]["gltf"]
+            with open(glb, "rb") as fh:
+                raw = fh.read()
+            out = gltf_prt.rewrite(raw, eng, info, layout=layout, lighting=engines.convert_sh(light[:64], eng),
+                                   products=kinds, camera=_camera(context.scene, eng))
+            with fileio.atomic_write(glb, "wb") as fh:
+                fh.write(out)
+            side["engine"] = {**eng.describe(), "gltf_extension": gltf_prt.EXTENSION, "layout": layout,
+                              "note": "the .glb holds the transfer in this engine's frame and basis; the .npz "
+                                      "files keep the project's own layout (Blender object frame, CS phase)"}
+            side.pop("paths", None)
+            with fileio.atomic_write(os.path.join(stage, stem + ".json"), "w", encoding="utf-8") as fh:
+                json.dump(side, fh, indent=1)
+            names += [os.path.basename(glb), stem + ".json"]
+        for obj in vols:
+            names += _export_volume(obj, stage, eng, light, volume_export)
+        if texels:
+            from . import texel_export
+
+            texel_export.export(context, texels, os.path.join(stage, stem), log=log)
+            names.append(stem + ".texels.json")
+    files = [os.path.join(folder, n) for n in names]
     if log is not None:
-        log.info(f"Exported for {engine}: " + ", ".join(os.path.basename(f) for f in files))
+        log.info(f"Exported for {engine}: " + ", ".join(names))
     return {"files": files, "engine": engine}
 
 
@@ -159,12 +164,12 @@ def _export_volume(obj, folder, eng, light, volume_export) -> list[str]:
     path = os.path.join(folder, f"{name}.volume.npz")
     with fileio.atomic_path(path) as tmp:
         vol.save(tmp)
-    out = [path]
+    out = [os.path.basename(path)]
     if eng.name in engine_files.SUFFIX:
         pts = volume.grid_points(meta["bounds"], meta["resolution"])
         doc = engine_files.volume_document(eng.name, obj.name, pts, meta["resolution"], vol.matrices(),
                                            vol.valid, light)
         jpath = os.path.join(folder, name + engine_files.SUFFIX[eng.name])
         engine_files.write(jpath, doc)
-        out.append(jpath)
+        out.append(os.path.basename(jpath))
     return out

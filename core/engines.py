@@ -290,7 +290,7 @@ def check_vertex_capacity(engine: str, order: int, layout: str) -> None:
            "unity": (UNITY_UV_FLOATS, "TEXCOORD_1..7 (VEC2: 14 floats)")}.get(engine)
     if cap is None or need <= cap[0]:
         return
-    fits = [f"--transfer-layout mono at order {o}" for o in range(order, 0, -1)
+    fits = [f"--transfer-layout mono (Transfer Layout: Mono + Albedo) at order {o}" for o in range(order, 0, -1)
             if vertex_floats(o, "mono") <= cap[0]][:1]
     fits += [f"order {o} RGB" for o in range(order - 1, 0, -1) if vertex_floats(o, "rgb") <= cap[0]][:1]
     raise ValueError(f"{engine}: order-{order} {layout.upper()} transfer needs {need} floats per vertex, but "

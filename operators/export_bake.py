@@ -43,11 +43,28 @@ class PRT_OT_export_bake(bpy.types.Operator, ExportHelper):
         description="Write each mesh's own render colour attribute (the camera icon in Mesh > Color "
                     "Attributes) as glTF COLOR_0. The _prt_* layers are never written as colours")
 
+    engine: bpy.props.EnumProperty(
+        name="Engine", default="NONE",
+        items=(("NONE", "PRT Baker", "The project's own layout (Blender frame); glTF as chosen above"),
+               ("gltf", "glTF", "A .glb with the transfer in glTF's frame and the PRTBAKER_radiance_transfer extension"),
+               ("threejs", "three.js", "glTF frame, three.js SH basis; probe volumes as <volume>.three.json"),
+               ("unity", "Unity", "Unity's frame as UnityGLTF imports it; probes as SphericalHarmonicsL2"),
+               ("godot", "Godot", "Godot's frame and SH basis; probes as LightmapGI capture data"),
+               ("unreal", "Unreal", "Unreal's left-handed Z-up frame, centimetres")),
+        description="Write the export for a game engine: data in its frame, handedness, units and SH "
+                    "layout (docs/engines.md); files go into the chosen file's folder")
+    transfer_layout: bpy.props.EnumProperty(
+        name="Transfer Layout", default="rgb",
+        items=(("rgb", "RGB", "3 x n² floats per vertex"),
+               ("mono", "Mono + Albedo", "n² floats + albedo: fits Godot's _CUSTOM0..3 and Unity's UVs")))
+
     @classmethod
     def poll(cls, context):
         return common.poll_scene_has_bake(cls, context)
 
     def execute(self, context):
+        if self.engine != "NONE":
+            return self._engine_export(context)
         objs = [o for o in context.scene.objects if products.is_baked(o)]
         selected = [o for o in objs if o.select_get()]
         if self.scope == "SELECTED" or (self.scope == "AUTO" and selected):
@@ -70,6 +87,32 @@ class PRT_OT_export_bake(bpy.types.Operator, ExportHelper):
         common.report_log(self, log)
         files = [os.path.basename(side.get("paths", {}).get("json", "")) or kind for kind, side in done.items()]
         self.report({'INFO'}, "Exported " + ", ".join(files))
+        return {'FINISHED'}
+
+
+    def _objects(self, context):
+        objs = [o for o in context.scene.objects if products.is_baked(o)]
+        selected = [o for o in objs if o.select_get()]
+        return selected if self.scope == "SELECTED" or (self.scope == "AUTO" and selected) else objs
+
+    def _engine_export(self, context):
+        from ..addon import engine_export
+
+        objs = self._objects(context)
+        if not objs:
+            self.report({'ERROR'}, "No baked object to export")
+            return {'CANCELLED'}
+        path = bpy.path.abspath(self.filepath)
+        stem = os.path.splitext(os.path.basename(path))[0] or "prt"
+        log = Log()
+        try:
+            done = engine_export.export(context, objs, os.path.dirname(path) or ".", stem, self.engine,
+                                        self.transfer_layout, log=log)
+        except (ValueError, RuntimeError, OSError) as ex:
+            self.report({'ERROR'}, f"PRT export failed: {ex}")
+            return {'CANCELLED'}
+        common.report_log(self, log)
+        self.report({'INFO'}, f"Exported for {self.engine}: " + ", ".join(os.path.basename(f) for f in done["files"]))
         return {'FINISHED'}
 
 

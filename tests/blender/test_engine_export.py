@@ -184,3 +184,19 @@ def test_compact_mono_layout_for_engines_that_import_few_attributes(cli, core, s
             # grey bake (no material): mono x albedo is the transfer, albedo the default 0.8 grey
             np.testing.assert_allclose(mono[:, :, None] * albedo[:, None, :], T, atol=1e-6)
             assert pext["mono"]["max_relative_error"] < 1e-5
+
+
+def test_export_bake_operator_engine_choice(addon, core, clean_scene, tmp_path):
+    obj, _T = PS.baked_grid(addon, 3, name="Alpha", rotation=(0.0, 0.0, 0.4))
+    PS.hdri_world(clean_scene, "studio.exr")
+    path = tmp_path / "ui" / "scene.json"
+    assert bpy.ops.prt.export_bake(filepath=str(path), scope="ALL", engine="unreal") == {"FINISHED"}
+    glb = _glb(core, tmp_path / "ui" / "scene.glb")
+    ext = glb.doc["extensions"]["PRTBAKER_radiance_transfer"]
+    assert ext["engine"]["engine"] == "unreal" and ext["engine"]["unit_scale"] == 100.0
+    side = json.loads(path.read_text())
+    assert side["engine"]["engine"] == "unreal"
+    # Godot cannot hold order-3 RGB transfer: the operator says which option fits, writes no glb
+    with pytest.raises(RuntimeError, match="--transfer-layout mono"):
+        bpy.ops.prt.export_bake(filepath=str(tmp_path / "g" / "scene.json"), scope="ALL", engine="godot")
+    assert not (tmp_path / "g" / "scene.glb").exists()
