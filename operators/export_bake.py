@@ -58,11 +58,17 @@ class PRT_OT_export_bake(bpy.types.Operator, ExportHelper):
         items=(("rgb", "RGB", "3 x n² floats per vertex"),
                ("mono", "Mono + Albedo", "n² floats + albedo: fits Godot's _CUSTOM0..3 and Unity's UVs")))
 
+    collection: bpy.props.StringProperty(
+        name="Collection", default="", options={'HIDDEN'},
+        description="Set by a Collection Exporter (Blender 4.2+): export this collection's baked objects")
+
     @classmethod
     def poll(cls, context):
         return common.poll_scene_has_bake(cls, context)
 
     def execute(self, context):
+        if self.collection:
+            return self._collection_export(context)
         if self.engine != "NONE":
             return self._engine_export(context)
         objs = [o for o in context.scene.objects if products.is_baked(o)]
@@ -91,9 +97,32 @@ class PRT_OT_export_bake(bpy.types.Operator, ExportHelper):
 
 
     def _objects(self, context):
+        if self.collection:
+            coll = bpy.data.collections.get(self.collection)
+            return [o for o in coll.all_objects if products.is_baked(o)] if coll is not None else []
         objs = [o for o in context.scene.objects if products.is_baked(o)]
         selected = [o for o in objs if o.select_get()]
         return selected if self.scope == "SELECTED" or (self.scope == "AUTO" and selected) else objs
+
+    def _collection_export(self, context):
+        """A Collection Exporter's call: the collection's baked objects, with the options stored
+        on the exporter."""
+        if self.engine != "NONE":
+            return self._engine_export(context)
+        objs = self._objects(context)
+        if not objs:
+            self.report({'ERROR'}, f"Collection {self.collection!r} has no baked object to export")
+            return {'CANCELLED'}
+        log = Log()
+        try:
+            export.export_products(context, objs, bpy.path.abspath(self.filepath), npz=self.write_npz,
+                                   gltf=self.write_gltf, gltf_format=self.gltf_format,
+                                   include_lighting=self.include_lighting, log=log, vertex_colors=self.vertex_colors)
+        except (ValueError, RuntimeError, OSError) as ex:
+            self.report({'ERROR'}, f"PRT export failed: {ex}")
+            return {'CANCELLED'}
+        common.report_log(self, log)
+        return {'FINISHED'}
 
     def _engine_export(self, context):
         from ..addon import engine_export
@@ -160,6 +189,15 @@ class PRT_OT_export_without_prt(bpy.types.Operator, ExportHelper):
             return {'CANCELLED'}
         self.report({'INFO'}, f"Exported {os.path.basename(path)} without {n} PRT layer(s)")
         return {'FINISHED'}
+
+
+class PRT_FH_export_bake(bpy.types.FileHandler):
+    """Lets *Export PRT Bake* act as a Collection Exporter (Collection properties ▸ Exporters)."""
+
+    bl_idname = "PRT_FH_export_bake"
+    bl_label = "PRT Bake"
+    bl_export_operator = "prt.export_bake"
+    bl_file_extensions = ".json"
 
 
 def menu_export(self, context):

@@ -200,3 +200,23 @@ def test_export_bake_operator_engine_choice(addon, core, clean_scene, tmp_path):
     with pytest.raises(RuntimeError, match="--transfer-layout mono"):
         bpy.ops.prt.export_bake(filepath=str(tmp_path / "g" / "scene.json"), scope="ALL", engine="godot")
     assert not (tmp_path / "g" / "scene.glb").exists()
+
+
+def test_export_bake_as_collection_exporter(addon, core, clean_scene, tmp_path):
+    obj, _T = PS.baked_grid(addon, 3, name="Alpha")
+    PS.hdri_world(clean_scene, "studio.exr")
+    coll = bpy.data.collections.new("Props")
+    clean_scene.collection.children.link(coll)
+    for c in list(obj.users_collection):
+        c.objects.unlink(obj)
+    coll.objects.link(obj)
+    lc = bpy.context.view_layer.layer_collection.children["Props"]
+    bpy.context.view_layer.active_layer_collection = lc
+    assert bpy.ops.collection.exporter_add(name="PRT_FH_export_bake") == {"FINISHED"}
+    props = coll.exporters[0].export_properties
+    props.filepath = str(tmp_path / "coll" / "props.json")
+    props.engine = "threejs"
+    (tmp_path / "coll").mkdir()
+    assert bpy.ops.collection.export_all() == {"FINISHED"}
+    ext = _glb(core, tmp_path / "coll" / "props.glb").doc["extensions"]["PRTBAKER_radiance_transfer"]
+    assert ext["engine"]["engine"] == "threejs"
