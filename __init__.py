@@ -19,3 +19,13 @@ def unregister():
     from .addon import registration
 
     registration.unregister()
+
+
+def __getattr__(name):
+    """glTF-Blender-IO looks for these on every enabled add-on (addon/gltf_user_extension.py);
+    imported on first use so this module stays free of bpy."""
+    if name in ("glTF2ExportUserExtension", "draw_export"):
+        from .addon import gltf_user_extension
+
+        return getattr(gltf_user_extension, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

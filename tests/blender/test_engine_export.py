@@ -220,3 +220,31 @@ def test_export_bake_as_collection_exporter(addon, core, clean_scene, tmp_path):
     assert bpy.ops.collection.export_all() == {"FINISHED"}
     ext = _glb(core, tmp_path / "coll" / "props.glb").doc["extensions"]["PRTBAKER_radiance_transfer"]
     assert ext["engine"]["engine"] == "threejs"
+
+
+def test_blenders_own_gltf_export_carries_the_extension_when_asked(addon, core, clean_scene, tmp_path):
+    obj, _T = PS.baked_grid(addon, 3, name="Alpha", rotation=(0.0, 0.0, 0.4))
+    PS.hdri_world(clean_scene, "studio.exr")
+    W = PS.writer(addon)
+    stored = W.read(obj).astype(np.float64)                   # (V, 9, 3) object frame
+    path = tmp_path / "own.glb"
+    for asked in (False, True):
+        clean_scene.prt_gltf_extension = asked
+        assert bpy.ops.export_scene.gltf(filepath=str(path), export_format="GLB", export_attributes=True) == {"FINISHED"}
+        glb = _glb(core, path)
+        has = "PRTBAKER_radiance_transfer" in glb.doc.get("extensionsUsed", [])
+        assert has == asked
+    assert glb.doc["extensionsUsed"].count("PRTBAKER_radiance_transfer") == 1
+    node = _ensure_validator()
+    proc = subprocess.run([node, str(SCRIPT), str(NODE_PREFIX), str(path)], capture_output=True, text=True, timeout=120)
+    issues = json.loads(proc.stdout)["issues"]
+    assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, json.dumps(issues["messages"][:10], indent=1)
+    prim = glb.doc["meshes"][0]["primitives"][0]
+    assert prim["extensions"]["PRTBAKER_radiance_transfer"]["order"] == 3
+    T = core("gltf_prt").read_transfer(glb, prim["attributes"], 3)
+    pos = glb.read(prim["attributes"]["POSITION"])
+    back = np.stack([pos[:, 0], -pos[:, 2], pos[:, 1]], 1)
+    vidx = np.array([np.argmin(np.linalg.norm(PS.positions(obj.data) - p, axis=1)) for p in back])
+    R = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
+    want = np.einsum("ij,vjc->vic", core("sh_rotate").rotation_matrix(R, 3), stored[vidx])
+    np.testing.assert_allclose(T, want, atol=1e-6)
