@@ -8,6 +8,8 @@ from __future__ import annotations
 import json
 import os
 
+import numpy as np
+
 from ..core import fileio, sh
 
 FORMAT_NAME = "prt-baker-texel-export"
@@ -41,7 +43,11 @@ def export(context, objects, filepath: str, *, include_lighting=True, log=None, 
         data = texel_arrays(obj, writer=w)
         folder = f"{stem}.{safe_name(obj.name)}.texels"
         meta = data["meta"] or {}
-        side = texel_exr.write_images(folder, obj.name, {"transfer": data["transfer"], "coverage": data["coverage"]},
+        keep = ("transfer", "coverage", "axes_tangent", "zh", "error")  # LDPRT maps travel too
+        arrays = {k: data[k] for k in keep if data.get(k) is not None}
+        if "axes_tangent" in arrays and "error" not in arrays:  # the .blend keeps no per-texel fit error:
+            arrays["error"] = np.full(arrays["coverage"].shape, -1.0, np.float32)   # -1 = not known
+        side = texel_exr.write_images(folder, obj.name, arrays,
                                       (data["sidecar"] or {}).get("metadata", {}), packing="rgb", frame="object")
         entries.append({"name": obj.name, "folder": os.path.basename(folder),
                         "sidecar": f"{os.path.basename(folder)}/{texel_exr.stem(obj.name)}.prt.json",

@@ -248,3 +248,21 @@ def test_blenders_own_gltf_export_carries_the_extension_when_asked(addon, core, 
     R = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
     want = np.einsum("ij,vjc->vic", core("sh_rotate").rotation_matrix(R, 3), stored[vidx])
     np.testing.assert_allclose(T, want, atol=1e-6)
+
+
+def test_texel_export_writes_the_ldprt_maps(addon, clean_scene, tmp_path):
+    import scenes as S
+    import test_texel_render as R
+
+    scene, plane, _suz = R._scene(clean_scene, rotation_z=0.5)
+    S.select(plane)
+    S.settings(scene, order=3, samples=16, mode="SHADOWED")
+    assert bpy.ops.prt.bake_texels(resolution=16, margin=2, ldprt_lobes=1) == {"FINISHED"}
+    ee = importlib.import_module(addon.__name__ + ".addon.engine_export")
+    done = ee.export(bpy.context, [plane], str(tmp_path / "tex"), "scene", "gltf")
+    index = json.loads((tmp_path / "tex" / "scene.texels.json").read_text())
+    side = json.loads((tmp_path / "tex" / index["objects"][0]["sidecar"]).read_text())
+    assert side["files"]["axes_tangent"] and len(side["files"]["zh"]) == 3     # one lobe, bands 0..2
+    for entry in side["files"]["zh"] + side["files"]["axes_tangent"]:
+        assert (tmp_path / "tex" / index["objects"][0]["folder"] / entry["file"]).is_file()
+    assert any(f.endswith("scene.texels.json") for f in done["files"])
