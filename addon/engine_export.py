@@ -142,7 +142,8 @@ def export(context, objects, folder: str, stem: str, engine: str = "gltf", layou
         if texels:
             from . import texel_export
 
-            texel_export.export(context, texels, os.path.join(stage, stem), log=log)
+            texel_export.export(context, texels, os.path.join(stage, stem), log=log,
+                                engine=None if engine == "blender" else engine)
             names.append(stem + ".texels.json")
     files = [os.path.join(folder, n) for n in names]
     if log is not None:

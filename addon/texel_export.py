@@ -24,8 +24,10 @@ def texel_arrays(obj, depsgraph=None, writer=None) -> dict:
     return {**w.read_arrays(obj), "meta": w.metadata(obj), "sidecar": w.sidecar(obj)}
 
 
-def export(context, objects, filepath: str, *, include_lighting=True, log=None, **_ignored) -> dict:
-    """Write the images of the texel-baked objects among ``objects`` next to ``filepath``."""
+def export(context, objects, filepath: str, *, include_lighting=True, log=None, engine=None, **_ignored) -> dict:
+    """Write the images of the texel-baked objects among ``objects`` next to ``filepath``;
+    ``engine`` (a ``core.engines`` name): the transfer in that engine's frame and SH basis, in the
+    object's local frame (``--export DIR --engine E``); the LDPRT axes are tangent-space as ever."""
     import bpy
 
     from ..core import texel_exr
@@ -45,10 +47,15 @@ def export(context, objects, filepath: str, *, include_lighting=True, log=None, 
         meta = data["meta"] or {}
         keep = ("transfer", "coverage", "axes_tangent", "zh", "error")  # LDPRT maps travel too
         arrays = {k: data[k] for k in keep if data.get(k) is not None}
+        if engine is not None:
+            from ..core import engines
+
+            arrays["transfer"] = engines.convert_transfer(arrays["transfer"], engine)
         if "axes_tangent" in arrays and "error" not in arrays:  # the .blend keeps no per-texel fit error:
             arrays["error"] = np.full(arrays["coverage"].shape, -1.0, np.float32)   # -1 = not known
         side = texel_exr.write_images(folder, obj.name, arrays,
-                                      (data["sidecar"] or {}).get("metadata", {}), packing="rgb", frame="object")
+                                      (data["sidecar"] or {}).get("metadata", {}), packing="rgb",
+                                      frame="object" if engine is None else f"object ({engine} frame and SH basis)")
         entries.append({"name": obj.name, "folder": os.path.basename(folder),
                         "sidecar": f"{os.path.basename(folder)}/{texel_exr.stem(obj.name)}.prt.json",
                         "uv_map": meta.get("uv_map"), "order": side["order"], "resolution": side["resolution"],
@@ -56,6 +63,11 @@ def export(context, objects, filepath: str, *, include_lighting=True, log=None, 
     index = {"format": FORMAT_NAME, "format_version": FORMAT_VERSION,
              "generator": f"PRT Baker (Blender {bpy.app.version_string})", "convention": sh.convention(),
              "frame": "object", "objects": entries}
+    if engine is not None:
+        from ..core import engines
+
+        index["engine"] = engines.get(engine).describe()
+        index["frame"] = f"object ({engine} frame and SH basis; each object's own sidecar lists the arrays)"
     section = lighting_section(context.scene) if include_lighting else None
     if section is not None:
         index["lighting"] = section

@@ -259,10 +259,22 @@ def test_texel_export_writes_the_ldprt_maps(addon, clean_scene, tmp_path):
     S.settings(scene, order=3, samples=16, mode="SHADOWED")
     assert bpy.ops.prt.bake_texels(resolution=16, margin=2, ldprt_lobes=1) == {"FINISHED"}
     ee = importlib.import_module(addon.__name__ + ".addon.engine_export")
-    done = ee.export(bpy.context, [plane], str(tmp_path / "tex"), "scene", "gltf")
+    done = ee.export(bpy.context, [plane], str(tmp_path / "tex"), "scene", "threejs")
     index = json.loads((tmp_path / "tex" / "scene.texels.json").read_text())
     side = json.loads((tmp_path / "tex" / index["objects"][0]["sidecar"]).read_text())
     assert side["files"]["axes_tangent"] and len(side["files"]["zh"]) == 3     # one lobe, bands 0..2
     for entry in side["files"]["zh"] + side["files"]["axes_tangent"]:
         assert (tmp_path / "tex" / index["objects"][0]["folder"] / entry["file"]).is_file()
     assert any(f.endswith("scene.texels.json") for f in done["files"])
+    assert index["engine"]["engine"] == "threejs" and "threejs" in side["frame"]
+    # the transfer images hold the three.js-converted transfer of the stored images
+    W = importlib.import_module(addon.__name__ + ".addon.products").get("sh_transfer_texel").writer
+    stored = W.read_arrays(plane)["transfer"]
+    imageio = importlib.import_module(addon.__name__ + ".core.imageio")
+    entry = side["files"]["transfer"][0]
+    px = imageio.read_exr_channels(str(tmp_path / "tex" / index["objects"][0]["folder"] / entry["file"]))[0]
+    engines = importlib.import_module(addon.__name__ + ".core.engines")
+    conv = engines.convert_transfer(stored, "threejs")
+    for ch, where in entry["channels"].items():
+        k, c = where["index"]
+        np.testing.assert_allclose(px[ch], conv[:, :, k, c], atol=1e-6)
