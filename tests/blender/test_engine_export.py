@@ -32,6 +32,8 @@ def core(addon):
 @pytest.fixture
 def scene_file(addon, clean_scene, tmp_path):
     V.wall_scene(addon, clean_scene, spheres={})
+    bpy.data.objects["Wall"].rotation_euler = (0.0, 0.0, 0.3)     # runtimes turn the light per node
+    bpy.data.objects["Ground"].scale = (-1.0, 1.0, 1.0)          # … mirrors included
     V.volume_settings(bpy.data.objects["Volume"], samples=16, surface_samples=8, order_in=3, bounces=0)
     PS.hdri_world(clean_scene, "studio.exr", rotation=(0.0, 0.0, 0.7))
     path = tmp_path / "scene.blend"
@@ -278,3 +280,18 @@ def test_texel_export_writes_the_ldprt_maps(addon, clean_scene, tmp_path):
     for ch, where in entry["channels"].items():
         k, c = where["index"]
         np.testing.assert_allclose(px[ch], conv[:, :, k, c], atol=1e-6)
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (["--engine", "threejs"], "--engine needs --export DIR"),
+    (["--transfer-layout", "mono"], "--transfer-layout needs --export DIR"),
+    (["--export", "FILE"], "is not a folder"),
+    (["--export", "MISSING/deeper/dir"], "--export"),
+])
+def test_export_usage_errors(cli, scene_file, tmp_path, capsys, extra, needle):
+    (tmp_path / "FILE").write_text("x")
+    extra = [str(tmp_path / a) if a in ("FILE", "MISSING/deeper/dir") else a for a in extra]
+    out = tmp_path / "baked.blend"
+    assert cli.cli_bake([str(scene_file), "--objects", "Ground", "--samples", "4", "--output", str(out), *extra]) == 2
+    assert needle in capsys.readouterr().err
+    assert not out.exists()
