@@ -32,6 +32,25 @@ scene.traverse((o) => {
 });
 const base = PRT.exportLight(gltf.parser.json);
 
+// ?gpu: relight in a vertex shader built from runtimes/shaders/prt.glsl (order-3 RGB transfer)
+const gpu = params.has("gpu");
+if (gpu) {
+  const snippet = await (await fetch("/shaders/prt.glsl")).text();
+  const names = [];
+  for (const ch of ["r", "g", "b"]) for (let k = 0; k < 3; k++) names.push(`_prt_t${ch}_${k}`);
+  for (const m of prtMeshes) {
+    if (PRT.transferOrder(m) !== 3) throw new Error(`${m.name}: the GPU path takes order-3 transfer`);
+    m.material = new THREE.ShaderMaterial({
+      uniforms: { prtLight: { value: Array.from({ length: 9 }, () => new THREE.Vector3()) } },
+      // three.js compiles ShaderMaterial as GLSL ES 3.00 on WebGL2 (attribute/varying mapped)
+      vertexShader: names.map((n) => `attribute vec4 ${n};`).join("\n") + "\nvarying vec3 vRadiance;\n" + snippet +
+        `\nvoid main() { vRadiance = prtVertexTransfer(${names.join(", ")});\n` +
+        "  gl_Position = projectionMatrix * modelViewMatrix * vec4(position, 1.0); }",
+      fragmentShader: "varying vec3 vRadiance;\nvoid main() { gl_FragColor = vec4(vRadiance, 1.0);\n#include <colorspace_fragment>\n}",
+    });
+  }
+}
+
 let camera;
 const c = ext.camera;
 if (c && c.type === "orthographic") {
@@ -54,7 +73,14 @@ if (c) {
 
 function relight(deg) {
   const light = PRT.rotateLightY(base, deg);
-  for (const m of prtMeshes) PRT.relightVertexTransfer(m, light);
+  for (const m of prtMeshes) {
+    if (gpu) {
+      const L = PRT.lightInObject(light, m);
+      m.material.uniforms.prtLight.value.forEach((v, i) => v.set(L[3 * i], L[3 * i + 1], L[3 * i + 2]));
+    } else {
+      PRT.relightVertexTransfer(m, light);
+    }
+  }
   renderer.render(scene, camera);
 }
 

@@ -77,3 +77,13 @@ def test_web_screenshot_matches_eevee_preview(addon, clean_scene, tmp_path):
                        text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-2000:]
     assert np.abs(_png(shot2)[..., :3] - web[..., :3])[both].mean() > 2.0 / 255
+    # the GLSL snippet (runtimes/shaders/prt.glsl) relighting in the vertex shader draws the same
+    shot3 = tmp_path / "shot3.png"
+    p = subprocess.run([sys.executable, str(ROOT / "scripts" / "prt-web"), str(folder), "--screenshot", str(shot3),
+                        "--width", str(RES), "--height", str(RES), "--gpu"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    g = _png(shot3)
+    assert (g[..., 3] > 0.5).sum() == (web[..., 3] > 0.5).sum()
+    d = np.abs(g[..., :3] - web[..., :3])[both]
+    print(f"GLSL snippet vs JS runtime: mean {d.mean() * 255:.2f}/255, max {d.max() * 255:.2f}/255")
+    assert d.max() <= 1.5 / 255
