@@ -89,6 +89,8 @@ def add_to_export(context, objects, entries, stem: str, npz: bool, log=None) -> 
             "order": order, "lobes": lobes, "uv_map": data["meta"].get("uv_map"),
             "attributes": ldprt_attrs.names(order, lobes),
             "gltf_attributes": [n.upper() for n in ldprt_attrs.names(order, lobes)],
+            "error_attribute": {"blender": ldprt_attrs.ERROR_ATTR, "gltf": ldprt_attrs.ERROR_ATTR.upper(),
+                                "meaning": "POINT FLOAT / SCALAR FLOAT: relative L2 fit error per vertex"},
             "error_summary": data["meta"].get("error_summary"),
             "stale": _writer().stale_reason(obj) or "",
             "fit": {k: v for k, v in data["meta"].items() if k not in ("packing",)},

@@ -67,6 +67,7 @@ def test_export_threejs_contract(cli, core, scene_file, tmp_path):
     assert set(ext["products"]) == {"sh_transfer", "ldprt"}
     side = json.loads((folder / "baked.json").read_text())
     npz = {e["name"]: np.load(folder / e["npz"]) for e in side["objects"]}
+    assert all(e["ldprt"]["error_attribute"]["gltf"] == "_PRT_LDPRT_ERROR" for e in side["objects"])
     seen = set()
     for node_ in glb.doc["nodes"]:
         if node_.get("name") not in npz:
@@ -88,8 +89,9 @@ def test_export_threejs_contract(cli, core, scene_file, tmp_path):
             want = np.einsum("ij,vjc->vic", Dm, data["transfer"][vmap].astype(np.float64))
             np.testing.assert_allclose(T, want, atol=1e-6)
             assert pext["ldprt"]["lobes"] == 1
-            if "_PRT_LDPRT_ERROR" in attrs:
-                assert pext["ldprt"]["error"] == "_PRT_LDPRT_ERROR"
+            assert "_PRT_LDPRT_ERROR" in attrs and pext["ldprt"]["error"] == "_PRT_LDPRT_ERROR"
+            ld_npz = np.load(folder / next(e for e in side["objects"] if e["name"] == node_["name"])["ldprt"]["npz"])
+            np.testing.assert_allclose(glb.read(attrs["_PRT_LDPRT_ERROR"])[:, 0], ld_npz["error"][vmap], atol=1e-7)
             seen.add(node_["name"])
     assert seen == {"Ground", "Wall"}
     # volume: the project's npz (core.cli probe reads it) and the three.js file
