@@ -10,8 +10,9 @@ frame, Z up. :func:`rewrite` takes that file and, per mesh primitive,
 - adds ``_PRT_VERTEX`` (SCALAR FLOAT, exact integers below 2²⁴; glTF forbids UNSIGNED_INT
   vertex attributes): the bake vertex (row of the export's npz) each glTF
   vertex came from (Blender's exporter splits vertices at UV seams and hard edges);
-- optionally the compact layouts engines can import (``_CUSTOM0..3`` for Godot, ``TEXCOORD_n``
-  for Unity: mono transfer + albedo);
+- for Unity and Godot, whose importers drop custom attributes, the transfer also packed where
+  they read it (``_CUSTOM0..3`` for Godot, the first free ``TEXCOORD_n`` for Unity): RGB when it
+  fits (order ≤ 2), else the compact mono transfer + albedo (``layout="mono"``);
 - and writes the extension: at the root (convention, engine frame, layouts, formulas) and on
   each primitive (its attribute names, order, LDPRT lobes, ``_PRT_LDPRT_ERROR``, vertex map).
 
@@ -258,10 +259,14 @@ def rewrite(data: bytes, engine, objects: dict, *, layout: str = "rgb", lighting
                     "transfer": sum(transfer_names(order), [])}
             if layout == "mono":
                 mono, albedo, err = engines.mono_transfer(T_eng)
-                names = _pack_mono(glb, attrs, eng.name, mono, albedo)
+                names = _pack(glb, attrs, eng.name, np.concatenate([mono, albedo], axis=1))
                 pext["mono"] = {"attributes": names, "floats": mono.shape[1] + 3,
                                 "packing": "n^2 mono coefficients then albedo r, g, b, zero padded",
                                 "max_relative_error": float(err.max()) if len(err) else 0.0}
+            elif eng.name in PACKED_ENGINES:   # RGB that fits the engine's few attributes (order <= 2)
+                flat = np.concatenate([T_eng[:, :, c] for c in range(3)], axis=1)
+                pext["packed"] = {"attributes": _pack(glb, attrs, eng.name, flat), "floats": int(flat.shape[1]),
+                                  "packing": "n^2 coefficients of R, then G, then B, zero padded"}
             ld = info.get("ldprt")
             if ld:
                 from . import ldprt_attrs
@@ -281,8 +286,10 @@ def rewrite(data: bytes, engine, objects: dict, *, layout: str = "rgb", lighting
     return glb.to_bytes()
 
 
-def _pack_mono(glb: Glb, attrs: dict, engine: str, mono, albedo) -> list[str]:
-    flat = np.concatenate([mono, albedo], axis=1)
+PACKED_ENGINES = ("unity", "godot")   # importers that drop custom attributes: pack into UVs / _CUSTOMn
+
+
+def _pack(glb: Glb, attrs: dict, engine: str, flat) -> list[str]:
     if engine == "unity":  # glTF TEXCOORD_n are VEC2: the first free sets (the UV maps stay first)
         first = 1 + max([int(a.split("_")[1]) for a in attrs if a.startswith("TEXCOORD_")], default=-1)
         names = []

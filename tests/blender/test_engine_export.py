@@ -297,3 +297,16 @@ def test_export_usage_errors(cli, scene_file, tmp_path, capsys, extra, needle):
     assert cli.cli_bake([str(scene_file), "--objects", "Ground", "--samples", "4", "--output", str(out), *extra]) == 2
     assert needle in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_order2_rgb_is_packed_for_godot(cli, core, scene_file, tmp_path):
+    out, folder = tmp_path / "baked.blend", tmp_path / "engine"
+    assert cli.cli_bake([str(scene_file), "--objects", "Ground", "--order", "2", "--samples", "8",
+                         "--output", str(out), "--export", str(folder), "--engine", "godot"]) == 0
+    glb = _glb(core, folder / "baked.glb")
+    prim = glb.doc["meshes"][0]["primitives"][0]
+    pk = prim["extensions"]["PRTBAKER_radiance_transfer"]["packed"]
+    assert pk["attributes"] == ["_CUSTOM0", "_CUSTOM1", "_CUSTOM2"] and pk["floats"] == 12
+    flat = np.concatenate([glb.read(prim["attributes"][n]) for n in pk["attributes"]], axis=1)
+    T = core("gltf_prt").read_transfer(glb, prim["attributes"], 2)
+    np.testing.assert_array_equal(flat, np.concatenate([T[:, :, c] for c in range(3)], axis=1).astype(np.float32))
