@@ -176,7 +176,7 @@ def test_engine_capacity_errors_name_the_option_that_fits():
     assert "16 floats" in str(err.value) and "48" in str(err.value)
     engines.check_vertex_capacity("godot", 3, "mono")        # 9 + 3 = 12 floats fit _CUSTOM0..3
     engines.check_vertex_capacity("unity", 3, "mono")        # 12 floats fit TEXCOORD_1..7 (VEC2)
-    with pytest.raises(ValueError, match="TEXCOORD_1..7.*--transfer-layout mono at order 3"):
+    with pytest.raises(ValueError, match=r"TEXCOORD_1..7.*--transfer-layout mono .* at order 3"):
         engines.check_vertex_capacity("unity", 3, "rgb")
     engines.check_vertex_capacity("threejs", 8, "rgb")       # custom attributes: no such limit
     with pytest.raises(ValueError, match="gltf, threejs, unity, godot, unreal"):
