@@ -10,7 +10,7 @@
 // Conventions: real orthonormal SH, index l*l+l+m, basis WITHOUT the Condon–Shortley sign
 // (three.js: Y1,-1 = +0.488603 y), directions in three.js's frame (Y up). A light array is
 // coefficient-major: light[3*i + c], c = r, g, b.
-import { SphericalHarmonics3, Vector3 } from "three";
+import { BufferAttribute, SphericalHarmonics3, Vector3 } from "three";
 
 export const EXTENSION = "PRTBAKER_radiance_transfer";
 const MAX_ORDER = 8;
@@ -209,7 +209,7 @@ export function relightLDPRT(mesh, worldLight, { order, lobes, scale = 1.0 } = {
 function setColors(g, rgb) {
   const attr = g.getAttribute("color");
   if (attr && attr.array.length === rgb.length && attr.itemSize === 3) { attr.array.set(rgb); attr.needsUpdate = true; }
-  else g.setAttribute("color", new (g.attributes.position.constructor)(rgb, 3));
+  else g.setAttribute("color", new BufferAttribute(rgb, 3));
 }
 
 /** Probe radiance SH (P × n_out² × 3, flat) of a <volume>.three.json under a world light. */
