@@ -39,8 +39,10 @@ from . import frames, sh
 # Blender world (x right, y forward, z up; right-handed) → glTF (+Y up, +Z forward = Blender -y).
 _GLTF = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 # Unity as UnityGLTF imports glTF: X mirrored (SchemaExtensions.CoordinateSpaceConversionScale
-# = (-1, 1, 1)); glTFast mirrors Z instead.
-_UNITY_IMPORTERS = {"unitygltf": np.diag([-1.0, 1.0, 1.0]) @ _GLTF, "gltfast": np.diag([1.0, 1.0, -1.0]) @ _GLTF}
+# = (-1, 1, 1)); glTFast mirrors X as well (Jobs.cs GetFloat3Float: x = -x); UniGLTF (UniVRM)
+# mirrors Z instead.
+_UNITY_X = np.diag([-1.0, 1.0, 1.0]) @ _GLTF
+_UNITY_IMPORTERS = {"unitygltf": _UNITY_X, "gltfast": _UNITY_X, "unigltf": np.diag([1.0, 1.0, -1.0]) @ _GLTF}
 # Unreal: left-handed, Z up, X forward, Y right, centimetres; Blender scenes arrive with Y
 # mirrored (the FBX / Datasmith / "Send to Unreal" convention).
 _UNREAL = np.diag([1.0, -1.0, 1.0])
@@ -105,9 +107,9 @@ def get(name: str, unity_importer: str = "unitygltf") -> Engine:
         if unity_importer not in _UNITY_IMPORTERS:
             raise ValueError(f"unknown Unity glTF importer {unity_importer!r}: choose "
                              f"{' or '.join(sorted(_UNITY_IMPORTERS))}")
-        if unity_importer != "unitygltf":
+        if unity_importer == "unigltf":
             eng = dataclasses.replace(eng, frame=_UNITY_IMPORTERS[unity_importer],
-                                      frame_text="Unity as glTFast imports glTF: left-handed, +Y up; "
+                                      frame_text="Unity as UniGLTF imports glTF: left-handed, +Y up; "
                                                  "(X, Y, Z) = Blender (x, z, y), metres")
     return eng
 
