@@ -2,7 +2,7 @@
 
 Into ``DIR`` (checked writable before the bake), for the baked objects and volumes:
 
-- ``<stem>.glb``: Blender's glTF exporter (``addon/export.py``), then :func:`core.gltf_prt.rewrite`:
+- ``<stem>.glb``: Blender's glTF exporter (``addon/products/sh_transfer/export.py``), then :func:`core.gltf_prt.rewrite`:
   transfer in the engine's frame and basis, ``_PRT_VERTEX`` index map, the vendor extension
   ``PRTBAKER_radiance_transfer`` (schema in ``docs/schema/``), compact layouts on request;
   ``<stem>.json`` (sidecar, with an ``engine`` section), ``<stem>.<object>.npz`` /
@@ -10,18 +10,22 @@ Into ``DIR`` (checked writable before the bake), for the baked objects and volum
 - ``<volume>.volume.npz`` per probe volume (``core.volume_ops.Volume``: what ``core.cli probe``
   reads; Blender frame) and, per engine, ``<volume>.three.json`` / ``.unity.json`` /
   ``.godot.json`` / ``.unreal.json`` (``core/engine_files.py``);
-- texel bakes: their EXR export (``addon/texel_export.py``, object frame, unchanged).
+- texel bakes: their EXR export (``addon/products/sh_transfer_texel/export.py``), the transfer
+  converted to the engine's frame, LDPRT maps included.
 
 The conversions themselves live in ``core/engines.py``; ``docs/engines.md`` describes them.
 """
 from __future__ import annotations
 
 import json
+import math
 import os
 
 import numpy as np
 
-from ..core import engine_files, engines, fileio, gltf_prt
+from ..core import engine_files, engines, fileio, gltf_prt, sh, volume, volume_ops
+from . import lighting, products   # the registry: this shared module reaches products only through it
+from .export import safe_name
 
 LAYOUTS = ("rgb", "mono")
 
@@ -59,8 +63,6 @@ def check(args, order: int) -> str | None:
 
 
 def _lighting(scene):
-    from . import lighting
-
     L = lighting.stored(scene)
     if L is None:
         L, _src, _log = lighting.update_scene(scene)
@@ -69,8 +71,6 @@ def _lighting(scene):
 
 def _camera(scene, eng):
     """The scene camera for viewers (``None`` without one)."""
-    import math
-
     cam = scene.camera
     if cam is None or cam.type != "CAMERA":
         return None
@@ -95,8 +95,7 @@ def export(context, objects, folder: str, stem: str, engine: str = "gltf", layou
     Every check runs before the first file is written, and the files are written into a stage
     inside ``folder`` and moved in only when all are complete (a failed export leaves ``folder``
     as it was). Returns ``{"files": [...], "engine": ...}``; ``ValueError`` for what cannot be exported."""
-    from . import export as exp
-    from . import products, volume_export
+    transfer = products.get("sh_transfer")
 
     eng = engines.get(engine)
     meshes = [o for o in objects if products.is_baked(o, "sh_transfer")]
@@ -107,7 +106,7 @@ def export(context, objects, folder: str, stem: str, engine: str = "gltf", layou
     info, kinds = {}, {"sh_transfer"}
     depsgraph = context.evaluated_depsgraph_get()
     for obj in meshes:
-        data = exp.object_arrays(obj, depsgraph)
+        data = transfer.exporter.arrays(obj, depsgraph)
         engines.check_vertex_capacity(engine, data["order"], layout)
         ld = None
         if products.is_baked(obj, "ldprt"):
@@ -121,8 +120,9 @@ def export(context, objects, folder: str, stem: str, engine: str = "gltf", layou
     names = []
     with fileio.staged_dir(folder) as stage:
         if meshes:
-            side = exp.export(context, meshes, os.path.join(stage, stem + ".json"), npz=True, gltf=True,
-                              gltf_format="GLB", log=log)
+            sections = [p.exporter for p in products.PRODUCTS.values() if p.exporter.section_of == "sh_transfer"]
+            side = transfer.exporter.export(context, meshes, os.path.join(stage, stem + ".json"), npz=True, gltf=True,
+                                            gltf_format="GLB", log=log, sections=sections)
             glb = side["paths"]["gltf"]
             with open(glb, "rb") as fh:
                 raw = fh.read()
@@ -138,12 +138,10 @@ def export(context, objects, folder: str, stem: str, engine: str = "gltf", layou
                 json.dump(side, fh, indent=1)
             names += [os.path.basename(glb), stem + ".json"]
         for obj in vols:
-            names += _export_volume(obj, stage, eng, light, volume_export)
+            names += _export_volume(obj, stage, eng, light, products.get("volume_sh").exporter)
         if texels:
-            from . import texel_export
-
-            texel_export.export(context, texels, os.path.join(stage, stem), log=log,
-                                engine=None if engine == "blender" else engine)
+            products.get("sh_transfer_texel").exporter.export(context, texels, os.path.join(stage, stem), log=log,
+                                                              engine=None if engine == "blender" else engine)
             names.append(stem + ".texels.json")
     files = [os.path.join(folder, n) for n in names]
     if log is not None:
@@ -151,11 +149,8 @@ def export(context, objects, folder: str, stem: str, engine: str = "gltf", layou
     return {"files": files, "engine": engine}
 
 
-def _export_volume(obj, folder, eng, light, volume_export) -> list[str]:
-    from ..core import sh, volume, volume_ops
-    from .export import safe_name
-
-    data = volume_export.volume_arrays(obj)
+def _export_volume(obj, folder, eng, light, exporter) -> list[str]:
+    data = exporter.arrays(obj)
     meta, side = data["meta"], data["sidecar"]
     vmeta = {**side.get("bake", {}), "product": "volume_sh", "bounds": meta["bounds"],
              "resolution": meta["resolution"], "order": meta["order"], "order_in": meta["order_in"],
@@ -167,7 +162,7 @@ def _export_volume(obj, folder, eng, light, volume_export) -> list[str]:
         vol.save(tmp)
     out = [os.path.basename(path)]
     if eng.name in engine_files.SUFFIX:
-        pts = volume.grid_points(meta["bounds"], meta["resolution"])
+        pts = volume.Grid.from_bounds(meta["bounds"], meta["resolution"]).points().reshape(-1, 3)
         doc = engine_files.volume_document(eng.name, obj.name, pts, meta["resolution"], vol.matrices(),
                                            vol.valid, light)
         jpath = os.path.join(folder, name + engine_files.SUFFIX[eng.name])

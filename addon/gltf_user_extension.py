@@ -18,6 +18,7 @@ import bpy
 import numpy as np
 
 from ..core import engines, gltf_prt, sh
+from . import lighting
 
 PROP = "prt_gltf_extension"
 _TR = re.compile(r"^_PRT_T([RGB])_(\d+)$")
@@ -30,7 +31,7 @@ def enabled(context=None) -> bool:
 
 class glTF2ExportUserExtension:  # noqa: N801 - the name glTF-Blender-IO looks for
     def __init__(self):
-        from io_scene_gltf2.io.com.gltf2_io_extensions import Extension
+        from io_scene_gltf2.io.com.gltf2_io_extensions import Extension  # only while glTF-IO exports: it calls us
 
         self.Extension = Extension
         self.meshes = 0
@@ -78,8 +79,6 @@ class glTF2ExportUserExtension:  # noqa: N801 - the name glTF-Blender-IO looks f
     def gather_gltf_extensions_hook(self, gltf2_plan, export_settings):
         if not enabled() or not self.meshes:
             return
-        from . import lighting
-
         L = lighting.stored(bpy.context.scene)
         root = gltf_prt.root_extension("gltf", "rgb", lighting=None if L is None else engines.convert_sh(L, "gltf"),
                                        products={"sh_transfer"})

@@ -6,7 +6,7 @@ import os
 import bpy
 from bpy_extras.io_utils import ExportHelper
 
-from ..addon import export, products
+from ..addon import engine_export, export, products
 from ..core.log import Log
 from . import common
 
@@ -83,7 +83,7 @@ class PRT_OT_export_bake(bpy.types.Operator, ExportHelper):
             return {'CANCELLED'}
         log = Log()
         try:
-            done = export.export_products(context, objs, self.filepath, npz=self.write_npz,
+            done = export.export_products(context, objs, self.filepath, products.PRODUCTS.values(), npz=self.write_npz,
                                           gltf=self.write_gltf, gltf_format=self.gltf_format,
                                           include_lighting=self.include_lighting, log=log,
                                           vertex_colors=self.vertex_colors)
@@ -115,7 +115,8 @@ class PRT_OT_export_bake(bpy.types.Operator, ExportHelper):
             return {'CANCELLED'}
         log = Log()
         try:
-            export.export_products(context, objs, bpy.path.abspath(self.filepath), npz=self.write_npz,
+            export.export_products(context, objs, bpy.path.abspath(self.filepath), products.PRODUCTS.values(),
+                                   npz=self.write_npz,
                                    gltf=self.write_gltf, gltf_format=self.gltf_format,
                                    include_lighting=self.include_lighting, log=log, vertex_colors=self.vertex_colors)
         except (ValueError, RuntimeError, OSError) as ex:
@@ -125,8 +126,6 @@ class PRT_OT_export_bake(bpy.types.Operator, ExportHelper):
         return {'FINISHED'}
 
     def _engine_export(self, context):
-        from ..addon import engine_export
-
         objs = self._objects(context)
         if not objs:
             self.report({'ERROR'}, "No baked object to export")
@@ -169,8 +168,6 @@ class PRT_OT_export_without_prt(bpy.types.Operator, ExportHelper):
         return super().check(context)
 
     def execute(self, context):
-        import os
-
         objs = [o for o in context.scene.objects if not self.use_selection or o.select_get()]
         path = bpy.path.ensure_ext(self.filepath, {"FBX": ".fbx", "GLB": ".glb"}.get(self.file_format, ".gltf"))
         os.makedirs(os.path.dirname(os.path.abspath(path)) or ".", exist_ok=True)

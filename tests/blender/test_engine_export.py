@@ -103,7 +103,7 @@ def test_export_threejs_contract(cli, core, scene_file, tmp_path):
     assert len(json.loads(probe.stdout)["probes"][0]["coefficients"]) == 9
     three = json.loads((folder / "Volume.three.json").read_text())
     vol = core("volume_ops").Volume.load(vnpz)
-    pts = core("volume").grid_points(vol.metadata["bounds"], vol.metadata["resolution"])
+    pts = core("volume").Grid.from_bounds(vol.metadata["bounds"], vol.metadata["resolution"]).points().reshape(-1, 3)
     np.testing.assert_allclose(three["positions"], np.stack([pts[:, 0], pts[:, 2], -pts[:, 1]], 1), atol=1e-6)
     bpy.ops.wm.open_mainfile(filepath=str(out))
     L = importlib.import_module(cli.__name__.rsplit(".", 1)[0] + ".lighting").stored(bpy.context.scene, 3)

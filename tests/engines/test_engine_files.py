@@ -10,7 +10,7 @@ BOUNDS = [-1.0, -2.0, 0.0, 1.0, 2.0, 3.0]
 
 
 def _volume():
-    pts = volume.grid_points(BOUNDS, G)
+    pts = volume.Grid.from_bounds(BOUNDS, G).points().reshape(-1, 3)
     M = RNG.normal(size=(len(pts), 9, 16, 3)).astype(np.float32)
     return pts, M, RNG.normal(size=(16, 3))
 
@@ -34,7 +34,7 @@ def test_probe_file_relights_to_its_sh(engine):
 
 
 def test_godot_tetrahedra_fill_the_grid_box():
-    pts = volume.grid_points(BOUNDS, G)
+    pts = volume.Grid.from_bounds(BOUNDS, G).points().reshape(-1, 3)
     tets = engine_files.grid_tetrahedra(G)
     assert len(tets) == 6 * np.prod(np.array(G) - 1)
     a, b, c, d = (pts[tets[:, i]] for i in range(4))

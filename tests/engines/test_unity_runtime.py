@@ -78,7 +78,7 @@ def test_unity_script_relights_probes_like_core_cli(tmp_path, unity_exe):
             "convention": sh.convention()}
     vpath = tmp_path / "V.volume.npz"
     volume_ops.Volume(meta, M, np.ones(G, np.float32), np.ones(G, bool), np.zeros(G + (3,), np.float32)).save(vpath)
-    pts = volume.grid_points(bounds, G)
+    pts = volume.Grid.from_bounds(bounds, G).points().reshape(-1, 3)
     cli = subprocess.run([sys.executable, "-m", "core.cli", "probe", str(vpath), "--env", str(ENV), "--no-visibility",
                           *sum((["--at", ",".join(map(repr, p.tolist()))] for p in pts), [])],
                          cwd=ROOT, capture_output=True, text=True, timeout=300)

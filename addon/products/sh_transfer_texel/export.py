@@ -8,9 +8,12 @@ from __future__ import annotations
 import json
 import os
 
+import bpy
 import numpy as np
 
-from ..core import fileio, sh
+from ....core import engines, fileio, sh, texel_exr
+from ...export import Exporter, _stem, lighting_section, safe_name
+from . import writer as texel_writer
 
 FORMAT_NAME = "prt-baker-texel-export"
 FORMAT_VERSION = 1
@@ -18,9 +21,7 @@ FORMAT_VERSION = 1
 
 def texel_arrays(obj, depsgraph=None, writer=None) -> dict:
     """``transfer (H, W, n², 3)`` (object space, row 0 = top), ``coverage`` and the metadata."""
-    from . import products
-
-    w = writer or products.get("sh_transfer_texel").writer
+    w = writer or texel_writer.WRITER
     return {**w.read_arrays(obj), "meta": w.metadata(obj), "sidecar": w.sidecar(obj)}
 
 
@@ -28,13 +29,8 @@ def export(context, objects, filepath: str, *, include_lighting=True, log=None, 
     """Write the images of the texel-baked objects among ``objects`` next to ``filepath``;
     ``engine`` (a ``core.engines`` name): the transfer in that engine's frame and SH basis, in the
     object's local frame (``--export DIR --engine E``); the LDPRT axes are tangent-space as ever."""
-    import bpy
 
-    from ..core import texel_exr
-    from . import products
-    from .export import _stem, lighting_section, safe_name
-
-    w = products.get("sh_transfer_texel").writer
+    w = texel_writer.WRITER
     objs = [o for o in objects if w.is_baked(o)]
     if not objs:
         raise ValueError("none of the objects has a PRT texel bake")
@@ -48,8 +44,6 @@ def export(context, objects, filepath: str, *, include_lighting=True, log=None, 
         keep = ("transfer", "coverage", "axes_tangent", "zh", "error")  # LDPRT maps travel too
         arrays = {k: data[k] for k in keep if data.get(k) is not None}
         if engine is not None:
-            from ..core import engines
-
             arrays["transfer"] = engines.convert_transfer(arrays["transfer"], engine)
         if "axes_tangent" in arrays and "error" not in arrays:  # the .blend keeps no per-texel fit error:
             arrays["error"] = np.full(arrays["coverage"].shape, -1.0, np.float32)   # -1 = not known
@@ -64,8 +58,6 @@ def export(context, objects, filepath: str, *, include_lighting=True, log=None, 
              "generator": f"PRT Baker (Blender {bpy.app.version_string})", "convention": sh.convention(),
              "frame": "object", "objects": entries}
     if engine is not None:
-        from ..core import engines
-
         index["engine"] = engines.get(engine).describe()
         index["frame"] = f"object ({engine} frame and SH basis; each object's own sidecar lists the arrays)"
     section = lighting_section(context.scene) if include_lighting else None
@@ -79,7 +71,4 @@ def export(context, objects, filepath: str, *, include_lighting=True, log=None, 
     return index
 
 
-def exporter():
-    from .export import Exporter
-
-    return Exporter("sh_transfer_texel", texel_arrays, export)
+EXPORTER = Exporter("sh_transfer_texel", texel_arrays, export)
