@@ -46,7 +46,7 @@ def test_web_screenshot_matches_eevee_preview(addon, clean_scene, tmp_path):
     S.hdri_world(scene, "studio.exr", rotation=(0.2, -0.3, 1.1), strength=0.8)
     S.add_sun(rotation=(math.radians(35), 0.0, math.radians(60)), energy=2.0, angle_deg=8.0)
     S.ortho_camera(scene, scale=2.6)
-    S.setup_render(scene, S.mod(addon, "preview").eevee_engine_id(), RES)
+    S.setup_render(scene, S.mod(addon, "preview.objects").eevee_engine_id(), RES)
     assert bpy.ops.prt.setup_preview(scope="ALL") == {"FINISHED"}
     eevee = S.render_still(scene, tmp_path / "eevee.exr")
     ee = importlib.import_module(addon.__name__ + ".addon.engine_export")
