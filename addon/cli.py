@@ -22,7 +22,7 @@ import bpy
 
 from ..core import fileio
 from ..core.log import Log
-from . import engines, extract, products, signals
+from . import engine_export, engines, extract, products, signals
 from .preview import objects as preview_objects
 
 PROG = "blender -c prt_bake"
@@ -109,6 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
         add = _hook(product, "add_arguments")
         if add is not None:
             add(p)
+    engine_export.add_arguments(p)  # --export DIR --engine E (addon/engine_export.py)
     return p
 
 
@@ -213,6 +214,10 @@ def _bake(argv, stop, temps) -> int:
             _info("nothing selected in the file: baking every mesh that renders")
     base = products.get(products.DEFAULT_KIND)        # the surface bake's settings are its
     settings = base.cli.settings(args, scene, base)
+    problem = engine_export.check(args, settings["order"])  # before the bake: folder, engine capacity
+    if problem:
+        _err(problem)
+        return EXIT_USAGE
     surface = _targets()[args.target]
     more = "".join(product.cli.describe(args) for product in _stages()
                    if product is not base and _hook(product, "describe") is not None)
@@ -273,6 +278,16 @@ def _bake(argv, stop, temps) -> int:
             return EXIT_FAIL
         for _level, msg in log.messages():
             _info(msg)
+    stop.check()
+    if args.export is not None:
+        try:
+            objs = [bpy.data.objects[n] for n in dict.fromkeys(written + extra) if n in bpy.data.objects]
+            done = engine_export.export(context, objs, os.path.abspath(args.export),
+                                        os.path.splitext(os.path.basename(out))[0], args.engine, args.transfer_layout)
+        except (ValueError, OSError, RuntimeError) as ex:
+            _err(f"export to {args.export} failed: {ex}")
+            return EXIT_FAIL
+        _info(f"exported for {args.engine}: " + ", ".join(os.path.basename(f) for f in done["files"]))
     stop.check()
     png_tmp = None
     if png is not None:

@@ -2,11 +2,11 @@
 each product's own (its registry entry's ``modules``: property groups, handlers), in registry
 order. Unregistered in reverse."""
 from .. import operators, panels
-from . import cli, handlers, lighting, preferences, products, props
+from . import cli, gltf_user_extension, handlers, lighting, preferences, products, props
 from .preview import objects as preview
 
 # Shared modules with register()/unregister(), registered in this order.
-_shared = (preferences, props, lighting, preview, operators, panels, cli, handlers)
+_shared = (preferences, props, lighting, preview, operators, panels, cli, handlers, gltf_user_extension)
 
 
 def _modules() -> tuple:

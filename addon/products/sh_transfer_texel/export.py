@@ -12,7 +12,7 @@ import os
 import bpy
 import numpy as np
 
-from ....core import fileio, sh, texel_exr
+from ....core import engines, fileio, sh, texel_exr
 from ...export import Exporter, _stem, bake_file, lighting_section, safe_name
 from . import writer as texel_writer
 
@@ -42,8 +42,11 @@ def texel_bake_file(name: str, images: dict, side: dict) -> dict:
     return bake_file(name, meta, arrays)
 
 
-def export(context, objects, filepath: str, *, include_lighting=True, npz=True, log=None, **_ignored) -> dict:
-    """Write the images of the texel-baked objects among ``objects`` next to ``filepath``."""
+def export(context, objects, filepath: str, *, include_lighting=True, npz=True, log=None, engine=None,
+           **_ignored) -> dict:
+    """Write the images of the texel-baked objects among ``objects`` next to ``filepath``;
+    ``engine`` (a ``core.engines`` name): the transfer in that engine's frame and SH basis, in the
+    object's local frame (``--export DIR --engine E``); the LDPRT axes are tangent-space as ever."""
 
     w = texel_writer.WRITER
     objs = [o for o in objects if w.is_baked(o)]
@@ -56,9 +59,15 @@ def export(context, objects, filepath: str, *, include_lighting=True, npz=True, 
         data = texel_arrays(obj, writer=w)
         folder = f"{stem}.{safe_name(obj.name)}.texels"
         meta = data["meta"] or {}
-        images = {k: data[k] for k in ("transfer", "coverage", "axes_tangent", "zh", "error") if data.get(k) is not None}
+        keep = ("transfer", "coverage", "axes_tangent", "zh", "error")  # LDPRT maps travel too
+        images = {k: data[k] for k in keep if data.get(k) is not None}
+        if engine is not None:
+            images["transfer"] = engines.convert_transfer(images["transfer"], engine)
+        if "axes_tangent" in images and "error" not in images:  # a bake stored before the fit error was kept:
+            images["error"] = np.full(images["coverage"].shape, -1.0, np.float32)   # -1 = not known
         side = texel_exr.write_images(folder, obj.name, images, (data["sidecar"] or {}).get("metadata", {}),
-                                      packing="rgb", frame="object")
+                                      packing="rgb",
+                                      frame="object" if engine is None else f"object ({engine} frame and SH basis)")
         entry = {"name": obj.name, "folder": os.path.basename(folder),
                  "sidecar": f"{os.path.basename(folder)}/{texel_exr.stem(obj.name)}.prt.json",
                  "uv_map": meta.get("uv_map"), "order": side["order"], "resolution": side["resolution"],
@@ -72,6 +81,9 @@ def export(context, objects, filepath: str, *, include_lighting=True, npz=True, 
     index = {"format": FORMAT_NAME, "format_version": FORMAT_VERSION,
              "generator": f"PRT Baker (Blender {bpy.app.version_string})", "convention": sh.convention(),
              "frame": "object", "objects": entries}
+    if engine is not None:
+        index["engine"] = engines.get(engine).describe()
+        index["frame"] = f"object ({engine} frame and SH basis; each object's own sidecar lists the arrays)"
     section = lighting_section(context.scene) if include_lighting else None
     if section is not None:
         index["lighting"] = section
