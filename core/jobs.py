@@ -14,7 +14,12 @@ passes' results (``passes()`` is a generator). The loop owns everything else:
 - BLAS capped at one thread while it runs (:mod:`core.threads`).
 
 Drivers: :meth:`ChunkedJob.steps` (a generator the Blender modal operator advances a few chunks
-per timer tick) and :func:`run` (blocking, with a progress callback).
+per timer tick) and :func:`run` (blocking, with a progress callback). :func:`core.cluster.run`
+drives the same loop with the chunks on a Dask cluster; for that a pass's ``work`` is written
+as a pure function of the job's state and the chunk (``docs/cluster.md``): a bound method of
+the job, or a module-level function, optionally wrapped in ``functools.partial`` whose
+arguments are the round's data (a previous bounce); output parts only later passes read are
+wrapped in :class:`Held`.
 """
 from __future__ import annotations
 
@@ -55,6 +60,19 @@ class Pass:
     parallel: bool = True
 
 
+class Held:
+    """Part of a chunk's output that later passes read but the driving thread does not (hit
+    records). Here a plain box (``value``; ``info``: the small part the driver does read); a
+    cluster run (:mod:`core.cluster`) leaves ``value`` in the memory of the worker that made it
+    and recomputes it from the chunk's inputs if that worker dies."""
+
+    __slots__ = ("value", "info")
+
+    def __init__(self, value, info=None):
+        self.value = value
+        self.info = info
+
+
 class Cancelled(Exception):
     """Raised by :func:`run` when the job was cancelled."""
 
@@ -66,6 +84,9 @@ class ChunkedJob(abc.ABC):
 
     workers: int = 0
     result = None
+    # Attributes a cluster run does not ship to the workers (driver-side state, or what
+    # worker_setup() rebuilds there): see __getstate__.
+    local_only: tuple = ("log",)
 
     def __init__(self):
         self._cancelled = False
@@ -84,6 +105,16 @@ class ChunkedJob(abc.ABC):
     def finish(self, rays: int):
         """Build and return the product's result once every pass has run."""
 
+    # -- cluster workers (core.cluster) --------------------------------------------------
+    def __getstate__(self):
+        """What a cluster run ships to its workers: the job's state less :attr:`local_only`."""
+        names = set(self.local_only) | set(ChunkedJob.local_only)
+        return {k: v for k, v in self.__dict__.items() if k not in names}
+
+    def worker_setup(self):
+        """Rebuild on a cluster worker what was not shipped (a ray engine); called once per
+        worker process before the first chunk there."""
+
     # -- driving -------------------------------------------------------------------------
     def cancel(self):
         """Stop at the next chunk boundary; :attr:`result` stays ``None``."""
@@ -93,25 +124,32 @@ class ChunkedJob(abc.ABC):
     def cancelled(self) -> bool:
         return self._cancelled
 
-    def steps(self) -> Iterator[Progress]:
+    def steps(self, mapper=None) -> Iterator[Progress]:
         """Run the job; yields :class:`Progress` after each chunk. Closing the generator early
-        (or :meth:`cancel`) abandons the job without a result."""
+        (or :meth:`cancel`) abandons the job without a result. ``mapper(pass, local_outputs)``
+        may replace how a pass's chunks are worked (a generator of outputs in chunk order;
+        :mod:`core.cluster`); ``local_outputs(pass)`` is this loop's own way."""
         with threads.single_threaded_blas():
-            yield from self._loop()
+            yield from self._loop(mapper)
 
-    def _loop(self) -> Iterator[Progress]:
+    def _loop(self, mapper=None) -> Iterator[Progress]:
         workers = self.workers or cpu_count()
         total = max(float(self.total_cost()), 1e-12)
         pool = cf.ThreadPoolExecutor(max_workers=workers) if workers > 1 else None
+
+        def local_outputs(ps):
+            if pool is not None and ps.parallel and len(ps.items) > 1:
+                return _ordered_map(pool, ps.work, ps.items, workers + 1)
+            return (ps.work(x) for x in ps.items)
         done = 0.0
         rays = 0
         t0 = time.perf_counter()
         t_rays = 0.0  # time spent in passes that trace rays (rays/s is over those)
+        outputs = None
         try:
             for ps in self.passes():
                 t_pass = time.perf_counter()
-                outputs = _ordered_map(pool, ps.work, ps.items, workers + 1) \
-                    if pool is not None and ps.parallel and len(ps.items) > 1 else (ps.work(x) for x in ps.items)
+                outputs = local_outputs(ps) if mapper is None else mapper(ps, local_outputs)
                 traced = 0
                 for item, out in zip(ps.items, outputs):
                     if self._cancelled:
@@ -131,6 +169,8 @@ class ChunkedJob(abc.ABC):
                 key = ps.stage.split(" ")[0] + "_s"
                 self.timings[key] = self.timings.get(key, 0.0) + dt
         finally:
+            if outputs is not None:
+                outputs.close()  # stop a mapper's work (cancel, error, closed generator)
             if pool is not None:
                 pool.shutdown(wait=True, cancel_futures=True)
         self.timings["loop_s"] = time.perf_counter() - t0

@@ -71,6 +71,11 @@ class PreparedScene:
     def vertex_count(self) -> int:
         return len(self.positions)
 
+    def __getstate__(self):
+        """Pickled (a cluster run ships the scene to its workers): the arrays only. An Embree
+        scene cannot be pickled; each worker rebuilds engine and contact grid from the arrays."""
+        return {**self.__dict__, "engine": None, "_near": None}
+
     def mesh_vertices(self, i: int) -> slice:
         """Global vertex ids of mesh ``i``."""
         return slice(int(self.offsets[i]), int(self.offsets[i + 1]))

@@ -39,6 +39,7 @@ Product contract (registry kind ``sh_transfer``, domain ``vertex``; see :mod:`co
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from typing import NamedTuple
 
@@ -184,7 +185,14 @@ def bake_mask(scene: PreparedScene, mode: str, extra: bool = False) -> np.ndarra
 class _Chunk(NamedTuple):
     rows: np.ndarray  # point rows (indices into the bake's SamplePoints) of this chunk
     transfer: np.ndarray  # (Pc, n², 3) float32, pass 0
-    hits: "_Block | None"  # its front hits (interreflected), the bounces' work item
+    hits: "jobs.Held | None"  # its front hits (interreflected): Held(_Block, info=_HitRows)
+
+
+class _HitRows(NamedTuple):
+    """What the driving thread reads of a chunk's hit records (the rest stays held)."""
+
+    rows: np.ndarray  # (R,) int64 point rows that have hits, ascending
+    rays: int  # rays traced by the chunk's points (for progress)
 
 
 # Bounce work counted in "ray equivalents" per bounce and ray, so the progress bar moves
@@ -257,9 +265,27 @@ class TransferBake(jobs.ChunkedJob):
             self._face_rows32 = np.take(self.point_index, self.scene.faces).astype(np.int32)
             self._face_records = raytrace.face_records(self.engine.local_triangles(np.arange(len(self.scene.faces))))
             self._face_records[self.scene.face_blocker, raytrace.RECORD_NORMAL] = 0.0  # blockers reflect nothing
-        self._blocks: list[_Block] = []
+        self._blocks: list[jobs.Held] = []
         self._pass0 = None
         self.timings["prepare_s"] = time.perf_counter() - t0
+
+    # -- cluster workers (core.cluster) ----------------------------------------------------
+    local_only = ("engine", "_blocks", "_pass0")
+
+    def __getstate__(self):
+        return {**super().__getstate__(), "_worker_backend": self.engine.backend if self.engine is not None else None}
+
+    def worker_setup(self):
+        # the driver's tracer, rebuilt from the scene arrays
+        self.engine = self.scene.build_engine(self._worker_backend) if self._worker_backend else None
+
+    def held_bytes(self) -> int:
+        """At most the bytes of the hit records the bounces keep (every ray a front hit): per
+        hit 3 columns and 3 weights, plus 3 hit-row columns when there is a second bounce."""
+        s = self.settings
+        if s.mode != "interreflected":
+            return 0
+        return len(self.points) * (8 + s.samples * 3 * (8 + (4 if s.bounces > 1 else 0)))
 
     # -- rays ------------------------------------------------------------------------------
     def frames(self, rows: np.ndarray):
@@ -315,7 +341,8 @@ class TransferBake(jobs.ChunkedJob):
         hits = None
         if len(hit_row):
             starts = np.flatnonzero(np.r_[True, hit_row[1:] != hit_row[:-1]])
-            hits = _Block(rows[hit_row[starts]], 3 * starts, hit_cols, hit_w, vc * S)
+            bl = _Block(rows[hit_row[starts]], 3 * starts, hit_cols, hit_w, vc * S)
+            hits = jobs.Held(bl, _HitRows(bl.rows, bl.rays))
         return _Chunk(rows, out, hits)
 
     def _record_hits(self, traced, org, dirs):
@@ -397,9 +424,9 @@ class TransferBake(jobs.ChunkedJob):
         s = self.settings
         P, C = prev.shape[0], prev.shape[2]
         n2 = self.n2
-        hit_rows = np.concatenate([bl.rows for bl in blocks])
+        hit_rows = np.concatenate([h.info.rows for h in blocks])
         R = len(hit_rows)
-        first = np.cumsum([0] + [len(bl.rows) for bl in blocks])
+        first = np.cumsum([0] + [len(h.info.rows) for h in blocks])
         compact = np.full(P, R, dtype=np.int32)  # point row -> hit-row column; R: the zero column
         compact[hit_rows] = np.arange(R, dtype=np.int32)
         # The transposed layout (n²·C, ·): gathers and segmented sums run along contiguous rows
@@ -407,24 +434,27 @@ class TransferBake(jobs.ChunkedJob):
         src = np.ascontiguousarray(prev.reshape(P, -1).T)
         albedo_c = np.ascontiguousarray(bounce_albedo[hit_rows].T)  # (C, R)
         acc = np.zeros((n2, 3, R), dtype=np.float32)  # Σ_b bounce b, channel-expanded
-        cols_c = [None] * len(blocks)  # each block's columns in hit-row space (bounces >= 2)
+        cols_c = [None] * len(blocks)  # each block's columns in hit-row space (bounces >= 2), Held
         for b in range(s.bounces):
             cur = np.empty((n2 * C, R + 1), dtype=np.float32)
             cur[:, R] = 0.0
+            # Items (i, block[, its hit-row columns]); work: a pure function of the round's
+            # source and the item (a cluster run ships src once per round, core.cluster).
+            if b == 0:
+                items = [(i, h) for i, h in enumerate(blocks)]
+                work = functools.partial(_bounce_first, src, compact if s.bounces > 1 else None)
+            else:
+                items = [(i, h, cols_c[i]) for i, h in enumerate(blocks)]
+                work = functools.partial(_bounce_next, src)
 
-            def gather(i, src=src, b=b):
-                bl = blocks[i]
-                if b == 0:  # also the block's columns in hit-row space, for the next bounces
-                    return _bounce_block(bl, src), (np.take(compact, bl.cols) if s.bounces > 1 else None)
-                return _bounce_block(bl, src, cols_c[i]), None
-
-            def store(i, out, cur=cur, b=b):
+            def store(item, out, cur=cur, b=b):
+                i = item[0]
                 cur[:, first[i]:first[i + 1]] = out[0]
                 if b == 0:
                     cols_c[i] = out[1]
 
-            yield Pass(f"bounce {b + 1}/{s.bounces}", range(len(blocks)), gather, store,
-                       cost=lambda i: BOUNCE_COST * blocks[i].rays)
+            yield Pass(f"bounce {b + 1}/{s.bounces}", items, work, store,
+                       cost=lambda item: BOUNCE_COST * item[1].info.rays)
             body = cur[:, :R].reshape(n2, C, R)
             body *= albedo_c[None, :, :]
             acc += body * scale(b)[None, :, None]
@@ -458,13 +488,16 @@ class TransferBake(jobs.ChunkedJob):
         """
         if not self._blocks:
             raise ValueError("bounce() needs a finished interreflected bake with keep_hit_records=True")
+        if any(h.value is None for h in self._blocks):
+            raise ValueError("bounce() needs the hit records on this machine: a cluster bake keeps them on "
+                             "its workers (bake locally with keep_hit_records=True)")
         t_in = np.asarray(transfer_in, dtype=np.float32)
         P, n2, C = t_in.shape
         in_t = np.ascontiguousarray(t_in.reshape(P, -1).T)
         albedo_t = np.ascontiguousarray((self.points.albedo if C == 3 else self.points.albedo[:, :1]).T)
         out_t = np.zeros_like(in_t)
-        for bl in self._blocks:
-            out_t[:, bl.rows] = _bounce_block(bl, in_t)
+        for h in self._blocks:
+            out_t[:, h.value.rows] = _bounce_block(h.value, in_t)
         out_t.reshape(n2, C, P)[...] *= albedo_t[None, :, :]
         return np.ascontiguousarray(out_t.reshape(n2, C, P).transpose(2, 0, 1))
 
@@ -535,6 +568,18 @@ class _Block(NamedTuple):
     cols: np.ndarray  # (E,) int32 point row of a hit triangle's vertex
     w: np.ndarray  # (E,) float32 its barycentric × the ray's sample weight w_k
     rays: int  # rays traced by the chunk's points (for progress)
+
+
+def _bounce_first(src, compact, item):
+    """Bounce 1 of block ``item = (i, Held(_Block))``: ``(gather, Held(its columns in hit-row
+    space) or None)`` (``compact`` None: no later bounce needs them)."""
+    bl = item[1].value
+    return _bounce_block(bl, src), (jobs.Held(np.take(compact, bl.cols)) if compact is not None else None)
+
+
+def _bounce_next(src, item):
+    """Bounce b >= 2 of block ``item = (i, Held(_Block), Held(columns))``: ``(gather,)``."""
+    return (_bounce_block(item[1].value, src, item[2].value),)
 
 
 def _bounce_block(bl: _Block, prev_t: np.ndarray, cols: np.ndarray | None = None) -> np.ndarray:

@@ -72,6 +72,7 @@ Relighting, interpolation with the leak rule, SH gradients, PCA compression and 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from typing import NamedTuple
@@ -414,6 +415,17 @@ class VolumeBake(jobs.ChunkedJob):
         self._stats = None
         self.timings["prepare_s"] = time.perf_counter() - t0
 
+    # -- cluster workers (core.cluster) ----------------------------------------------------
+    # Driver-side state: results being assembled, the surface job (its passes ship their own
+    # state), the offsets (an argument of _trace), the given transfer (laid out by _set_surface).
+    local_only = ("engine", "surface", "matrix", "back_fraction", "moved", "_stats", "offset", "_T")
+
+    def __getstate__(self):
+        return {**super().__getstate__(), "_worker_backend": self.engine.backend}
+
+    def worker_setup(self):
+        self.engine = self.scene.build_engine(self._worker_backend)
+
     # -- surfaces --------------------------------------------------------------------------
     def _given_transfer(self, given: dict) -> np.ndarray:
         sc = self.scene
@@ -494,11 +506,13 @@ class VolumeBake(jobs.ChunkedJob):
         self._Tt = Tt
 
     # -- one chunk of probes -----------------------------------------------------------------
-    def _trace(self, rows: np.ndarray) -> _Traced:
+    def _trace(self, offset: np.ndarray, rows: np.ndarray) -> _Traced:
+        """Trace probes ``rows`` at ``offset[rows]`` (the (P, 3) offsets are an argument, not
+        state: a cluster run ships them once per pass, :mod:`core.cluster`)."""
         s = self.settings
         S, Pc = s.samples, len(rows)
         eng = self.engine
-        org, dirs = self.ray_batch(rows)
+        org, dirs = self.ray_batch(rows, offset)
         hits = eng.intersect(org, dirs, local=True)  # u, v, t come with it at ~5 % over closest_prim
         prim = hits.prim
         hr = np.flatnonzero(prim >= 0)
@@ -598,13 +612,15 @@ class VolumeBake(jobs.ChunkedJob):
         Hm = (dense.reshape(ns * 3 * Pc, S) @ self._yo_w).reshape(ns, 3, Pc, self.no2)
         return Hm.transpose(2, 3, 0, 1)
 
-    def ray_batch(self, rows: np.ndarray):
+    def ray_batch(self, rows: np.ndarray, offset: np.ndarray | None = None):
         """The exact rays the bake traces for probes ``rows`` (flat indices) at their current
-        offsets, in the tracer frame: ``origins, dirs (len(rows)·S, 3) float32``, probe-major
-        (ray ``p·S + k``). Public so the benchmark measures the ray engine on these rays."""
+        offsets (or ``offset`` (P, 3)), in the tracer frame: ``origins, dirs (len(rows)·S, 3)
+        float32``, probe-major (ray ``p·S + k``). Public so the benchmark measures the ray
+        engine on these rays."""
         S = self.settings.samples
         R = self._R[rows]
-        org = np.repeat(self.engine.to_local(self.points[rows] + self.offset[rows]), S, axis=0)
+        off = self.offset if offset is None else offset
+        org = np.repeat(self.engine.to_local(self.points[rows] + off[rows]), S, axis=0)
         dirs = np.matmul(self._local_dirs32[None], R.transpose(0, 2, 1)).reshape(-1, 3)
         return org, dirs
 
@@ -647,7 +663,7 @@ class VolumeBake(jobs.ChunkedJob):
             st["front_h"][rows], st["front_n"][rows] = out.front_h, out.front_n
 
         per_ray = s.samples
-        yield Pass("probe", self._chunks(np.arange(P)), self._trace, store,
+        yield Pass("probe", self._chunks(np.arange(P)), functools.partial(self._trace, self.offset), store,
                    cost=lambda r: len(r) * per_ray, rays=lambda r: len(r) * per_ray)
         if not s.virtual_offset:
             return
@@ -674,7 +690,7 @@ class VolumeBake(jobs.ChunkedJob):
                         st[k][w] = old[k][iw]
                     stuck[w] = True
 
-            yield Pass(f"offset {step + 1}", self._chunks(rows), self._trace, store_moved,
+            yield Pass(f"offset {step + 1}", self._chunks(rows), functools.partial(self._trace, self.offset), store_moved,
                        cost=lambda r: 0.0, rays=lambda r: len(r) * per_ray)
 
     def _proposals(self, stuck: np.ndarray):
