@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 
-from . import meshprep, sh
+from . import cluster_cli, meshprep, sh
 from . import settings as settings_mod
 from .log import Log
 
@@ -131,7 +131,7 @@ def cmd_bake(args) -> int:
     log = Log()
     job = transfer.TransferBake(all_meshes, settings, log)
     printer = _ProgressPrinter()
-    for pr in job.steps():
+    for pr in cluster_cli.steps(job, args, log):
         printer(pr)
     res = job.result
     for lvl, msg in log.messages():
@@ -288,7 +288,7 @@ def cmd_volume(args) -> int:
     log = Log()
     job = volume.VolumeBake(meshes, settings, log, name=args.name)
     printer = _ProgressPrinter()
-    for pr in job.steps():
+    for pr in cluster_cli.steps(job, args, log):
         printer(pr)
     res = job.result
     for lvl, msg in log.messages():
@@ -353,6 +353,7 @@ def _add_volume_parsers(sub):
                    help="do not store the scene triangles (probe lookups then skip the visibility test)")
     v.add_argument("--compress", action="store_true", help="write a compressed npz")
     v.add_argument("--out", required=True)
+    cluster_cli.add_scheduler_option(v)
     q = sub.add_parser("probe", help="radiance SH at points of a baked volume under an environment (JSON)")
     q.add_argument("volume", metavar="V.npz")
     q.add_argument("--env", required=True, help="environment image (projected at the volume's lighting order)")
@@ -380,6 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--albedo", default="1,1,1", help="R,G,B in [0,1] (or one value)")
     b.add_argument("--compress", action="store_true", help="write a compressed npz")
     b.add_argument("--out", required=True)
+    cluster_cli.add_scheduler_option(b)
     p = sub.add_parser("project", help="project an environment image into SH lighting")
     p.add_argument("image")
     p.add_argument("--order", type=int, default=3)

@@ -20,7 +20,7 @@ import pathlib
 
 import numpy as np
 
-from . import fileio, meshprep
+from . import cluster_cli, fileio, meshprep
 from . import settings as settings_mod
 from .log import Log
 
@@ -89,6 +89,7 @@ def add_parser(sub):
     t.add_argument("--albedo", default="1,1,1", help="R,G,B in [0,1] (or one value)")
     t.add_argument("--half", action="store_true", help="write 16-bit half-float EXR (default: 32-bit float)")
     t.add_argument("--out", required=True, metavar="DIR")
+    cluster_cli.add_scheduler_option(t)
     return t
 
 
@@ -140,7 +141,7 @@ def cmd_texel(args) -> int:
     log = Log()
     job = texel.TexelBake(meshes, tgt, bsettings, tsettings, log)
     printer = _ProgressPrinter()
-    for pr in job.steps():
+    for pr in cluster_cli.steps(job, args, log):
         printer(pr)
     res = job.result
     for lvl, msg in log.messages():

@@ -272,8 +272,10 @@ class TransferBake(jobs.ChunkedJob):
     # -- cluster workers (core.cluster) ----------------------------------------------------
     local_only = ("engine", "_blocks", "_pass0")
 
-    def __getstate__(self):
-        return {**super().__getstate__(), "_worker_backend": self.engine.backend if self.engine is not None else None}
+    def __getstate__(self):  # also on a worker (Dask copies states between workers)
+        eng = self.__dict__.get("engine")
+        return {**super().__getstate__(),
+                "_worker_backend": eng.backend if eng is not None else self.__dict__.get("_worker_backend")}
 
     def worker_setup(self):
         # the driver's tracer, rebuilt from the scene arrays

@@ -420,8 +420,9 @@ class VolumeBake(jobs.ChunkedJob):
     # state), the offsets (an argument of _trace), the given transfer (laid out by _set_surface).
     local_only = ("engine", "surface", "matrix", "back_fraction", "moved", "_stats", "offset", "_T")
 
-    def __getstate__(self):
-        return {**super().__getstate__(), "_worker_backend": self.engine.backend}
+    def __getstate__(self):  # also on a worker (Dask copies states between workers)
+        eng = self.__dict__.get("engine")
+        return {**super().__getstate__(), "_worker_backend": eng.backend if eng is not None else self._worker_backend}
 
     def worker_setup(self):
         self.engine = self.scene.build_engine(self._worker_backend)

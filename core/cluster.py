@@ -1,0 +1,441 @@
+"""Core bakes on a Dask cluster: :func:`run` drives a :class:`core.jobs.ChunkedJob` with its
+chunks as Dask tasks (``docs/cluster.md``).
+
+The job loop stays :meth:`ChunkedJob.steps` (same passes, same chunks, same ordered reduce on
+this machine); only how a pass's chunks are worked changes (:class:`_Mapper`):
+
+- **State once.** A pass whose ``work`` is a bound method of a job ships that job's state
+  (:meth:`ChunkedJob.__getstate__`: the prepared scene's arrays and the job's tables, no Embree
+  scene) to every worker once, with ``client.scatter(broadcast=True)``; each worker calls
+  :meth:`ChunkedJob.worker_setup` once (rebuilds the ray engine from the arrays) and keeps it
+  for every later chunk of the job. The arguments of a ``functools.partial`` ``work`` (a
+  bounce's source transfer, a volume's probe offsets) are the round's data: broadcast once per
+  pass.
+- **Held data stays put.** An output part wrapped in :class:`core.jobs.Held` (hit records)
+  stays in the memory of the worker that made it (the task's own Dask future); only its
+  ``info`` travels. A later pass whose item names it runs where it is. If that worker dies,
+  Dask recomputes the lost task from its inputs (lineage), which gives the same bytes: the
+  chunk work is a pure function of (state, round data, chunk).
+- **Ordered, bounded.** At most ``2 × (worker threads) + 1`` chunk tasks in flight; outputs
+  come back in chunk order, so the reduce on this machine — and the file — is the local one.
+- **Progress and Ctrl-C** as for a local bake: :class:`core.jobs.Progress` after each chunk;
+  ``job.cancel()``, closing the steps generator or KeyboardInterrupt cancel every future.
+- **Memory** per worker is estimated before anything is sent (:func:`estimate`) and a job
+  that cannot fit the smallest worker's memory limit is refused with the estimate.
+
+Passes whose work is a closure (a texel bake's LDPRT fit, its assembly) run on this machine's
+threads, as locally. Code on the workers: :func:`ship_code` uploads this ``core`` package as a
+zip (``client.upload_file``; workers that join later get it too), so the workers need only
+numpy, embreex and trimesh (and ``distributed``).
+"""
+from __future__ import annotations
+
+import collections
+import dataclasses
+import functools
+import hashlib
+import inspect
+import io
+import math
+import os
+import pathlib
+import tempfile
+import threading
+import weakref
+import zipfile
+
+import numpy as np
+
+from . import jobs
+
+# Pinned in requirements.txt; named in the error when distributed is missing.
+DISTRIBUTED_VERSION = "2026.8.0"
+INSTALL_HINT = f"pip install distributed=={DISTRIBUTED_VERSION} dask=={DISTRIBUTED_VERSION}"
+BYTES_PER_RAY = 96  # working memory of one traced ray in a chunk (origins, dirs, hits, gathers)
+BYTES_PER_TRIANGLE = 160  # the workers' ray engine: Embree's BVH plus the tracer-frame copies
+
+
+class ClusterError(ValueError):
+    """A cluster problem with its fix (``ValueError``: the CLI prints it as one line)."""
+
+
+def import_distributed():
+    """The ``distributed`` module, or :class:`ClusterError` naming the install command."""
+    try:
+        import distributed
+    except ImportError:
+        raise ClusterError("cluster bakes need Dask's 'distributed' package, which is not installed here: "
+                           f"{INSTALL_HINT}") from None
+    return distributed
+
+
+def connect(address: str, timeout: float = 20.0):
+    """A ``distributed.Client`` for the scheduler at ``address`` (``tcp://HOST:PORT``)."""
+    distributed = import_distributed()
+    if "://" not in address:
+        address = "tcp://" + address
+    try:
+        return distributed.Client(address, timeout=timeout, set_as_default=False)
+    except (OSError, TimeoutError) as ex:
+        raise ClusterError(f"cannot reach the Dask scheduler at {address} ({ex}); start one with "
+                           "`dask scheduler` and workers with `dask worker tcp://HOST:8786`") from None
+
+
+# -------------------------------------------------------------------------------- the code
+def _sources() -> dict:
+    """``{file name: bytes}`` of this ``core`` package's sources."""
+    src = pathlib.Path(__file__).resolve().parent
+    return {p.name: p.read_bytes() for p in sorted(src.glob("*.py"))}
+
+
+def code_zip(directory: str | os.PathLike) -> pathlib.Path:
+    """This ``core`` package as ``prt_core_<digest>.zip`` in ``directory`` (the digest of its
+    sources: a worker can tell which code it runs)."""
+    files = _sources()
+    h = hashlib.sha256()
+    for name, data in files.items():
+        h.update(name.encode() + b"\0" + data + b"\0")
+    digest = h.hexdigest()[:16]
+    out = pathlib.Path(directory) / f"prt_core_{digest}.zip"
+    if not out.exists():
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+            for name, data in files.items():
+                z.writestr(f"core/{name}", data)
+        tmp = out.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_bytes(buf.getvalue())
+        os.replace(tmp, out)
+    return out
+
+
+def _worker_core(hashes: dict):
+    """On a worker: the ``core`` modules it has loaded whose source differs from the client's
+    (``hashes``: file name -> sha256); a module loaded earlier from an identical file is fine."""
+    import sys
+
+    stale = []
+    for name, mod in list(sys.modules.items()):
+        if name != "core" and not name.startswith("core."):
+            continue
+        fname = (name.split(".", 1)[1] if "." in name else "__init__") + ".py"
+        path = getattr(mod, "__file__", "") or ""
+        if ".zip" in path:
+            continue  # from an uploaded zip: checked by its name below
+        try:
+            same = hashlib.sha256(pathlib.Path(path).read_bytes()).hexdigest() == hashes.get(fname)
+        except OSError:
+            same = False
+        if not same:
+            stale.append(f"{name} ({path or 'unknown file'})")
+    return stale
+
+
+_SHIPPED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def ship_code(client) -> str:
+    """Upload this ``core`` package to the scheduler and every worker (also to workers that
+    join later: ``client.upload_file`` registers a worker plugin), once per client, and check
+    that no worker still runs other ``core`` code it loaded before. Returns the code's digest."""
+    if client in _SHIPPED:
+        return _SHIPPED[client]
+    path = code_zip(tempfile.gettempdir())
+    digest = path.stem.rsplit("_", 1)[1]
+    client.upload_file(str(path), load=True)
+    hashes = {n: hashlib.sha256(d).hexdigest() for n, d in _sources().items()}
+    bad = {w: r for w, r in client.run(_worker_core, hashes).items() if r}
+    if bad:
+        w, r = next(iter(bad.items()))
+        raise ClusterError(f"worker {w} already runs other PRT Baker code ({', '.join(r[:2])}); restart the "
+                           "workers so they load this version")
+    _SHIPPED[client] = digest
+    return digest
+
+
+# ------------------------------------------------------------------------------ the memory
+def _nbytes(obj, seen=None, depth=0) -> int:
+    """Bytes of the numpy arrays reachable from ``obj`` (what pickling it ships)."""
+    seen = set() if seen is None else seen
+    if id(obj) in seen or depth > 6:
+        return 0
+    seen.add(id(obj))
+    if isinstance(obj, np.ndarray):
+        return int(obj.nbytes)
+    if isinstance(obj, dict):
+        return sum(_nbytes(v, seen, depth + 1) for v in obj.values())
+    if isinstance(obj, (list, tuple)):
+        return sum(_nbytes(v, seen, depth + 1) for v in obj)
+    if isinstance(obj, jobs.ChunkedJob):
+        return _nbytes(obj.__getstate__(), seen, depth + 1)
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return _nbytes(obj.__getstate__() if hasattr(obj, "__getstate__") else vars(obj), seen, depth + 1)
+    return 0
+
+
+def _jobs_of(job) -> list:
+    """``job`` and the jobs it runs passes of (a volume's surface bake, a texel bake's inner one)."""
+    out = [job]
+    for v in vars(job).values():
+        if isinstance(v, jobs.ChunkedJob):
+            out += _jobs_of(v)
+    return out
+
+
+@dataclasses.dataclass
+class Estimate:
+    """Bytes per worker of a cluster run (the upper bound of each part)."""
+
+    state: int  # the shipped job states (scene arrays, tables), every worker holds all of them
+    engine: int  # each worker's rebuilt ray engine
+    chunks: int  # the chunks in flight on one worker (its threads + one queued each)
+    held: int  # held outputs (hit records), spread over the workers, at most
+    workers: int
+
+    @property
+    def fixed(self) -> int:
+        return self.state + self.engine + self.chunks
+
+    @property
+    def total(self) -> int:
+        return self.fixed + self.held
+
+    def text(self) -> str:
+        g = 2.0 ** 30
+        return (f"{self.total / g:.2f} GiB per worker at most ({self.state / g:.2f} scene and tables, "
+                f"{self.engine / g:.2f} ray engine, {self.chunks / g:.2f} chunks in flight, "
+                f"{self.held / g:.2f} hit records over {self.workers} workers)")
+
+
+def estimate(job, workers: int, threads: int) -> Estimate:
+    """Memory per worker of running ``job`` on ``workers`` workers of ``threads`` threads."""
+    js = _jobs_of(job)
+    state = sum(_nbytes(j) for j in js)
+    tris = max((len(j.scene.faces) for j in js if getattr(j, "scene", None) is not None), default=0)
+    verts = max((j.scene.vertex_count for j in js if getattr(j, "scene", None) is not None), default=0)
+    chunk_rays = max((getattr(getattr(j, "settings", None), "chunk_rays", 0) for j in js), default=0)
+    per_chunk = max([chunk_rays * BYTES_PER_RAY] + [j.chunk_bytes() for j in js if hasattr(j, "chunk_bytes")])
+    held = sum(j.held_bytes() for j in js if hasattr(j, "held_bytes"))
+    return Estimate(state, tris * BYTES_PER_TRIANGLE + verts * 16, 2 * max(1, threads) * per_chunk,
+                    math.ceil(held / max(1, workers)), workers)
+
+
+def check_memory(job, client, log=None) -> Estimate:
+    """Refuse (:class:`ClusterError`, with the estimate) a job whose fixed part cannot fit the
+    smallest worker's memory limit; warn when the held hit records might not."""
+    info = client.scheduler_info(n_workers=-1)["workers"]
+    if not info:
+        raise ClusterError("the Dask cluster has no workers; start some with `dask worker tcp://HOST:8786`")
+    threads = max(w.get("nthreads", 1) for w in info.values())
+    est = estimate(job, len(info), threads)
+    limits = [w.get("memory_limit") or 0 for w in info.values()]
+    limit = min(limits) if all(limits) else 0
+    if limit and est.fixed > 0.9 * limit:
+        raise ClusterError(f"the bake needs {est.text()}, more than the smallest worker's memory limit of "
+                           f"{limit / 2.0 ** 30:.2f} GiB: give the workers more memory (dask worker --memory-limit), "
+                           "or bake fewer points or samples per run")
+    if log is not None:
+        if limit and est.total > 0.9 * limit:
+            log.warning(f"the cluster bake may need {est.text()}; the smallest worker has "
+                        f"{limit / 2.0 ** 30:.2f} GiB (Dask spills to disk beyond its memory target)")
+        else:
+            log.info(f"cluster bake on {len(info)} workers: {est.text()}")
+    return est
+
+
+# ------------------------------------------------------------------------------ the tasks
+_READY: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_READY_LOCK = threading.Lock()
+
+
+def _ready(state):
+    """On a worker: ``state.worker_setup()`` once per shipped state object (a state spilled to
+    disk and read back is a new object and is set up again)."""
+    if state is None or state in _READY:
+        return state
+    with _READY_LOCK:
+        if state not in _READY:
+            _blas_one_thread()
+            state.worker_setup()
+            _READY[state] = True
+    return state
+
+
+def _blas_one_thread():
+    """BLAS at one thread in this worker process for good, as a local bake caps it while it runs
+    (:mod:`core.threads`): the worker's threads are the parallelism."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - optional, as in core.threads
+        return
+    threadpool_limits(limits=1, user_api="blas")
+
+
+class _Slot(tuple):
+    """Placeholder in a submitted item: "field ``f`` of dependency ``d``'s output" (a Held)."""
+
+
+def _task(state, func, shared, item, *deps):
+    """One chunk on a worker: ``func([state,] *shared, item)`` with held inputs filled in."""
+    if isinstance(item, tuple) and any(isinstance(x, _Slot) for x in item):
+        item = tuple(jobs.Held(deps[x[0]][x[1]].value) if isinstance(x, _Slot) else x for x in item)
+    args = (_ready(state),) if state is not None else ()
+    return func(*args, *shared, item)
+
+
+def _light(out):
+    """What travels back of a chunk's output: held parts reduced to their ``info``."""
+    if isinstance(out, tuple) and any(isinstance(x, jobs.Held) for x in out):
+        fields = [jobs.Held(None, x.info) if isinstance(x, jobs.Held) else x for x in out]
+        return type(out)._make(fields) if hasattr(type(out), "_make") else tuple(fields)
+    return out
+
+
+class _Remote(jobs.Held):
+    """A held output part on the cluster: field ``field`` of ``future``'s output."""
+
+    __slots__ = ("future", "field")
+
+    def __init__(self, info, future, field):
+        super().__init__(None, info)
+        self.future, self.field = future, field
+
+
+def remote_form(work):
+    """``(job or None, function, shared args)`` of a pass's work if it can run on a worker (a
+    bound method of a job, or a module-level function, optionally in a ``functools.partial``
+    without keywords); None for a closure (run on this machine)."""
+    shared = ()
+    if isinstance(work, functools.partial):
+        if work.keywords:
+            return None
+        shared, work = work.args, work.func
+    if inspect.ismethod(work) and isinstance(work.__self__, jobs.ChunkedJob):
+        return work.__self__, work.__func__, shared
+    if inspect.isfunction(work) and work.__closure__ is None and "<" not in work.__qualname__:
+        return None, work, shared
+    return None
+
+
+class _Mapper:
+    """How :func:`run` works a pass: its chunks as Dask tasks (see the module docstring)."""
+
+    def __init__(self, client, depth: int):
+        self.client = client
+        self.depth = depth
+        self.states = {}  # id(job) -> (job, its scattered state)
+        self.futures = []  # everything this run made, cancelled/released at the end
+        self.remote_passes = 0
+
+    def __call__(self, ps: jobs.Pass, local_outputs):
+        form = remote_form(ps.work) if ps.parallel else None
+        if form is None:
+            if any(isinstance(x, _Remote) for it in ps.items if isinstance(it, tuple) for x in it):
+                raise RuntimeError(f"pass {ps.stage!r} reads held cluster data but its work is a closure")
+            return local_outputs(ps)
+        self.remote_passes += 1
+        return self._outputs(ps, *form)
+
+    def _state(self, job):
+        if job is None:
+            return None
+        got = self.states.get(id(job))
+        if got is None:
+            fut = self.client.scatter(job, broadcast=True, hash=False)
+            self.futures.append(fut)
+            got = self.states[id(job)] = (job, fut)
+        return got[1]
+
+    def _outputs(self, ps, job, func, shared):
+        c = self.client
+        state = self._state(job)
+        args = []
+        for a in shared:  # the round's data: sent once, every chunk of the pass reads it
+            if isinstance(a, np.ndarray) or (a is not None and not isinstance(a, (int, float, str, bool))):
+                a = c.scatter(a, broadcast=True, hash=False)
+                self.futures.append(a)
+            args.append(a)
+        stage = ps.stage.replace(" ", "-").replace("/", "of")
+
+        def submit(item):
+            deps, plain = [], item
+            if isinstance(item, tuple) and any(isinstance(x, _Remote) for x in item):
+                plain = []
+                for x in item:
+                    if isinstance(x, _Remote):
+                        plain.append(_Slot((len(deps), x.field)))
+                        deps.append(x.future)
+                    else:
+                        plain.append(x)
+                plain = tuple(plain)
+            full = c.submit(_task, state, func, args, plain, *deps, pure=False, key=f"prt-{stage}-{_uid()}")
+            light = c.submit(_light, full, pure=False, key=f"prt-{stage}-out-{_uid()}")
+            self.futures += [full, light]
+            return full, light
+
+        queue = collections.deque()
+        it = iter(ps.items)
+        try:
+            for item in it:
+                queue.append(submit(item))
+                if len(queue) >= self.depth:
+                    break
+            while queue:
+                full, light = queue.popleft()
+                out = light.result()
+                light.release()
+                nxt = next(it, _END)
+                if nxt is not _END:
+                    queue.append(submit(nxt))
+                if isinstance(out, tuple) and any(isinstance(x, jobs.Held) for x in out):
+                    fields = [_Remote(x.info, full, k) if isinstance(x, jobs.Held) else x for k, x in enumerate(out)]
+                    out = type(out)._make(fields) if hasattr(type(out), "_make") else tuple(fields)
+                else:
+                    full.release()  # nothing of it is read later
+                yield out
+        finally:
+            if queue:  # cancelled, interrupted or failed: stop the rest of the pass
+                c.cancel([f for pair in queue for f in pair], force=True)
+
+    def close(self):
+        if self.futures:
+            try:
+                self.client.cancel(self.futures, force=True)
+            except Exception:  # the client may already be gone (Ctrl-C during shutdown)
+                pass
+        self.futures = []
+        self.states = {}
+
+
+_END = object()
+_COUNTER = [0]
+
+
+def _uid() -> str:
+    _COUNTER[0] += 1
+    return f"{os.getpid()}-{_COUNTER[0]}-{os.urandom(3).hex()}"
+
+
+def steps(job: jobs.ChunkedJob, client, log=None, ship: bool = True):
+    """:meth:`ChunkedJob.steps` with the chunks on the cluster of ``client``: yields
+    :class:`core.jobs.Progress` after each chunk; closing it (or ``job.cancel()``, or Ctrl-C)
+    cancels every task of the job on the cluster."""
+    if ship:
+        ship_code(client)
+    check_memory(job, client, log)
+    threads = sum(w.get("nthreads", 1) for w in client.scheduler_info(n_workers=-1)["workers"].values())
+    mapper = _Mapper(client, depth=2 * max(1, threads) + 1)
+    try:
+        yield from job.steps(mapper)
+    finally:
+        mapper.close()
+
+
+def run(job: jobs.ChunkedJob, client, progress=None, log=None, ship: bool = True):
+    """Blocking cluster bake of ``job`` (as :func:`core.jobs.run`): its result, bit-identical to
+    the local bake with the same chunking; ``Cancelled`` if it was cancelled."""
+    for pr in steps(job, client, log, ship):
+        if progress is not None:
+            progress(pr)
+    if job.result is None:
+        raise jobs.Cancelled("the job was cancelled")
+    return job.result
