@@ -69,6 +69,16 @@ def import_distributed():
     return distributed
 
 
+def wait_for_workers(client, timeout: float = 60.0) -> int:
+    """Wait until the scheduler has a worker (:class:`ClusterError` after ``timeout`` s); the count."""
+    try:
+        client.wait_for_workers(1, timeout=timeout)
+    except TimeoutError:
+        raise ClusterError(f"no worker joined the Dask scheduler at {client.scheduler.address} within {timeout:g} s; "
+                           "start some with `dask worker tcp://HOST:8786`") from None
+    return len(client.scheduler_info(n_workers=-1)["workers"])
+
+
 def connect(address: str, timeout: float = 20.0):
     """A ``distributed.Client`` for the scheduler at ``address`` (``tcp://HOST:PORT``)."""
     distributed = import_distributed()
@@ -419,6 +429,7 @@ def steps(job: jobs.ChunkedJob, client, log=None, ship: bool = True):
     """:meth:`ChunkedJob.steps` with the chunks on the cluster of ``client``: yields
     :class:`core.jobs.Progress` after each chunk; closing it (or ``job.cancel()``, or Ctrl-C)
     cancels every task of the job on the cluster."""
+    wait_for_workers(client)
     if ship:
         ship_code(client)
     check_memory(job, client, log)

@@ -20,7 +20,6 @@ class Cluster:
         self.dir.mkdir(parents=True, exist_ok=True)
         self.procs = []
         env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-        env["DASK_DISTRIBUTED__WORKER__DAEMON"] = "False"  # workers may start subprocesses (batches)
         self.env = env
         sched_file = self.dir / "scheduler.json"
         self._start([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
