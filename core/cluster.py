@@ -41,6 +41,7 @@ import os
 import pathlib
 import tempfile
 import threading
+import time
 import weakref
 import zipfile
 
@@ -53,6 +54,8 @@ DISTRIBUTED_VERSION = "2026.8.0"
 INSTALL_HINT = f"pip install distributed=={DISTRIBUTED_VERSION} dask=={DISTRIBUTED_VERSION}"
 BYTES_PER_RAY = 96  # working memory of one traced ray in a chunk (origins, dirs, hits, gathers)
 BYTES_PER_TRIANGLE = 160  # the workers' ray engine: Embree's BVH plus the tracer-frame copies
+# Work units (rays; a bounce block counts a quarter per ray) per task: ~0.1-0.2 s of work.
+TASK_COST = float(1 << 18)
 
 
 class ClusterError(ValueError):
@@ -281,33 +284,43 @@ def _blas_one_thread():
 
 
 class _Slot(tuple):
-    """Placeholder in a submitted item: "field ``f`` of dependency ``d``'s output" (a Held)."""
+    """Placeholder in a submitted item: "field ``f`` of the ``i``-th output of dependency ``d``"
+    (a Held), as ``(d, i, f)``."""
 
 
-def _task(state, func, shared, item, *deps):
-    """One chunk on a worker: ``func([state,] *shared, item)`` with held inputs filled in."""
-    if isinstance(item, tuple) and any(isinstance(x, _Slot) for x in item):
-        item = tuple(jobs.Held(deps[x[0]][x[1]].value) if isinstance(x, _Slot) else x for x in item)
+def _task(state, func, shared, items, *deps):
+    """A group of chunks on a worker: ``[func([state,] *shared, item) for item in items]`` with
+    held inputs filled in (each chunk's work is separate: grouping changes no byte)."""
     args = (_ready(state),) if state is not None else ()
-    return func(*args, *shared, item)
+    out = []
+    for item in items:
+        if isinstance(item, tuple) and any(isinstance(x, _Slot) for x in item):
+            item = tuple(jobs.Held(deps[x[0]][x[1]][x[2]].value) if isinstance(x, _Slot) else x for x in item)
+        out.append(func(*args, *shared, item))
+    return out
 
 
-def _light(out):
-    """What travels back of a chunk's output: held parts reduced to their ``info``."""
+def _strip(out):
+    """A chunk output with its held parts reduced to their ``info``."""
     if isinstance(out, tuple) and any(isinstance(x, jobs.Held) for x in out):
         fields = [jobs.Held(None, x.info) if isinstance(x, jobs.Held) else x for x in out]
         return type(out)._make(fields) if hasattr(type(out), "_make") else tuple(fields)
     return out
 
 
+def _light(outs):
+    """What travels back of a group's outputs."""
+    return [_strip(o) for o in outs]
+
+
 class _Remote(jobs.Held):
-    """A held output part on the cluster: field ``field`` of ``future``'s output."""
+    """A held output part on the cluster: field ``field`` of output ``index`` of ``future``."""
 
-    __slots__ = ("future", "field")
+    __slots__ = ("future", "index", "field")
 
-    def __init__(self, info, future, field):
+    def __init__(self, info, future, index, field):
         super().__init__(None, info)
-        self.future, self.field = future, field
+        self.future, self.index, self.field = future, index, field
 
 
 def remote_form(work):
@@ -329,12 +342,16 @@ def remote_form(work):
 class _Mapper:
     """How :func:`run` works a pass: its chunks as Dask tasks (see the module docstring)."""
 
-    def __init__(self, client, depth: int):
+    def __init__(self, client, depth: int, threads: int):
         self.client = client
         self.depth = depth
+        self.threads = max(1, threads)
         self.states = {}  # id(job) -> (job, its scattered state)
         self.futures = []  # everything this run made, cancelled/released at the end
         self.remote_passes = 0
+        # Serial parts of a cluster run (seconds, bytes), for job.timings and the bench model.
+        self.stats = {"ship_state_s": 0.0, "ship_state_bytes": 0, "broadcast_s": 0.0, "broadcast_bytes": 0,
+                      "tasks": 0}
 
     def __call__(self, ps: jobs.Pass, local_outputs):
         form = remote_form(ps.work) if ps.parallel else None
@@ -350,7 +367,10 @@ class _Mapper:
             return None
         got = self.states.get(id(job))
         if got is None:
-            fut = self.client.scatter(job, broadcast=True, hash=False)
+            t0 = time.perf_counter()
+            fut = self.client.scatter(job, broadcast=True, hash=False, direct=True)
+            self.stats["ship_state_s"] += time.perf_counter() - t0
+            self.stats["ship_state_bytes"] += _nbytes(job)
             self.futures.append(fut)
             got = self.states[id(job)] = (job, fut)
         return got[1]
@@ -361,50 +381,102 @@ class _Mapper:
         args = []
         for a in shared:  # the round's data: sent once, every chunk of the pass reads it
             if isinstance(a, np.ndarray) or (a is not None and not isinstance(a, (int, float, str, bool))):
-                a = c.scatter(a, broadcast=True, hash=False)
+                t0 = time.perf_counter()
+                self.stats["broadcast_bytes"] += _nbytes(a)
+                a = c.scatter(a, broadcast=True, hash=False, direct=True)
+                self.stats["broadcast_s"] += time.perf_counter() - t0
                 self.futures.append(a)
             args.append(a)
         stage = ps.stage.replace(" ", "-").replace("/", "of")
 
-        def submit(item):
-            deps, plain = [], item
-            if isinstance(item, tuple) and any(isinstance(x, _Remote) for x in item):
-                plain = []
-                for x in item:
-                    if isinstance(x, _Remote):
-                        plain.append(_Slot((len(deps), x.field)))
-                        deps.append(x.future)
-                    else:
-                        plain.append(x)
-                plain = tuple(plain)
-            full = c.submit(_task, state, func, args, plain, *deps, pure=False, key=f"prt-{stage}-{_uid()}")
+        groups = self._groups(ps)
+
+        def submit(group):
+            deps, index, plain_items = [], {}, []
+            for item in group:
+                if isinstance(item, tuple) and any(isinstance(x, _Remote) for x in item):
+                    plain = []
+                    for x in item:
+                        if isinstance(x, _Remote):
+                            d = index.setdefault(x.future.key, len(deps))
+                            if d == len(deps):
+                                deps.append(x.future)
+                            plain.append(_Slot((d, x.index, x.field)))
+                        else:
+                            plain.append(x)
+                    item = tuple(plain)
+                plain_items.append(item)
+            full = c.submit(_task, state, func, args, plain_items, *deps, pure=False, key=f"prt-{stage}-{_uid()}")
             light = c.submit(_light, full, pure=False, key=f"prt-{stage}-out-{_uid()}")
             self.futures += [full, light]
+            self.stats["tasks"] += 1
             return full, light
 
         queue = collections.deque()
-        it = iter(ps.items)
+        it = iter(groups)
         try:
-            for item in it:
-                queue.append(submit(item))
+            for group in it:
+                queue.append(submit(group))
                 if len(queue) >= self.depth:
                     break
             while queue:
                 full, light = queue.popleft()
-                out = light.result()
+                outs = light.result()
                 light.release()
                 nxt = next(it, _END)
                 if nxt is not _END:
                     queue.append(submit(nxt))
-                if isinstance(out, tuple) and any(isinstance(x, jobs.Held) for x in out):
-                    fields = [_Remote(x.info, full, k) if isinstance(x, jobs.Held) else x for k, x in enumerate(out)]
-                    out = type(out)._make(fields) if hasattr(type(out), "_make") else tuple(fields)
-                else:
+                held = False
+                for i, out in enumerate(outs):
+                    if isinstance(out, tuple) and any(isinstance(x, jobs.Held) for x in out):
+                        held = True
+                        fields = [_Remote(x.info, full, i, k) if isinstance(x, jobs.Held) else x
+                                  for k, x in enumerate(out)]
+                        out = type(out)._make(fields) if hasattr(type(out), "_make") else tuple(fields)
+                    yield out
+                if not held:
                     full.release()  # nothing of it is read later
-                yield out
         finally:
             if queue:  # cancelled, interrupted or failed: stop the rest of the pass
                 c.cancel([f for pair in queue for f in pair], force=True)
+
+    def _groups(self, ps) -> list:
+        """The pass's items cut into runs of consecutive chunks, one task each: about
+        :data:`TASK_COST` work units per task (a bounce block is a few milliseconds of work, and
+        a task's round trip through the scheduler costs more than that on a busy machine), at
+        least two tasks per worker thread, and a run never spans held data on two workers."""
+        items = list(ps.items)
+        if not items:
+            return []
+        costs = [float(ps.cost(x)) for x in items]
+        cap = max(min(TASK_COST, sum(costs) / (2 * self.threads)), 1e-9)
+        where = {}
+        remote = [x.future for it in items if isinstance(it, tuple) for x in it if isinstance(x, _Remote)]
+        if remote:
+            try:
+                where = {k: tuple(sorted(v)) for k, v in self.client.who_has(remote).items()}
+            except Exception:  # placement is an optimisation only
+                where = {}
+
+        def home(item):
+            if isinstance(item, tuple):
+                for x in item:
+                    if isinstance(x, _Remote):
+                        return where.get(x.future.key)
+            return None
+
+        groups, cur, acc, cur_home = [], [], 0.0, None
+        for item, cost in zip(items, costs):
+            h = home(item)
+            if cur and (acc + cost > cap or h != cur_home):
+                groups.append(cur)
+                cur, acc = [], 0.0
+            if not cur:
+                cur_home = h
+            cur.append(item)
+            acc += cost
+        groups.append(cur)
+        return groups
 
     def close(self):
         if self.futures:
@@ -434,9 +506,16 @@ def steps(job: jobs.ChunkedJob, client, log=None, ship: bool = True):
         ship_code(client)
     check_memory(job, client, log)
     threads = sum(w.get("nthreads", 1) for w in client.scheduler_info(n_workers=-1)["workers"].values())
-    mapper = _Mapper(client, depth=2 * max(1, threads) + 1)
+    mapper = _Mapper(client, depth=2 * max(1, threads) + 1, threads=threads)
     try:
-        yield from job.steps(mapper)
+        for pr in job.steps(mapper):
+            if pr.stage == "done":  # the serial cluster parts, beside the job's own timings
+                job.timings.update({f"cluster_{k}": round(v, 4) if isinstance(v, float) else v
+                                    for k, v in mapper.stats.items()})
+                if job.result is not None and isinstance(job.result.metadata.get("timings"), dict):
+                    job.result.metadata["timings"].update(
+                        {f"cluster_{k}": v for k, v in mapper.stats.items() if k.endswith("_s")})
+            yield pr
     finally:
         mapper.close()
 
