@@ -195,3 +195,23 @@ def test_missing_distributed_is_one_line_naming_the_install(monkeypatch, tmp_pat
                    "--out", str(tmp_path / "t.npz")])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "pip install distributed==" in err[0]
+
+
+def test_dask_is_not_bundled_in_the_extension_and_core_imports_without_it():
+    import importlib.util as iu
+
+    spec = iu.spec_from_file_location("build_extension", cluster.pathlib.Path(cli.__file__).parents[1]
+                                      / "scripts" / "build_extension.py")
+    build = iu.module_from_spec(spec)
+    spec.loader.exec_module(build)
+    bundled = {name for name, _ in build.BINARY_WHEELS + build.PURE_WHEELS}
+    assert not bundled & {"dask", "distributed", "cloudpickle", "tornado", "msgpack"}, bundled
+    # a bake without --scheduler never imports distributed (it stays optional for the core)
+    code = ("import sys; sys.modules['distributed'] = None\n"
+            "from core import cli, cluster, cluster_cli, batch, transfer, volume, texel\n"
+            "assert cli.build_parser().parse_args(['bake', 'x.obj', '--out', 'y.npz']).scheduler is None\n")
+    import subprocess
+
+    out = subprocess.run([sys.executable, "-c", code], cwd=cluster.pathlib.Path(cli.__file__).parents[1],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
