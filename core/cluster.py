@@ -507,6 +507,7 @@ def steps(job: jobs.ChunkedJob, client, log=None, ship: bool = True):
     check_memory(job, client, log)
     threads = sum(w.get("nthreads", 1) for w in client.scheduler_info(n_workers=-1)["workers"].values())
     mapper = _Mapper(client, depth=2 * max(1, threads) + 1, threads=threads)
+    distributed = import_distributed()
     try:
         for pr in job.steps(mapper):
             if pr.stage == "done":  # the serial cluster parts, beside the job's own timings
@@ -516,6 +517,9 @@ def steps(job: jobs.ChunkedJob, client, log=None, ship: bool = True):
                     job.result.metadata["timings"].update(
                         {f"cluster_{k}": v for k, v in mapper.stats.items() if k.endswith("_s")})
             yield pr
+    except distributed.KilledWorker as ex:
+        raise ClusterError(f"a task of the bake was lost with its worker again and again ({ex}); the workers may be "
+                           "running out of memory or crashing: see their logs") from None
     finally:
         mapper.close()
 

@@ -427,6 +427,14 @@ class VolumeBake(jobs.ChunkedJob):
     def worker_setup(self):
         self.engine = self.scene.build_engine(self._worker_backend)
 
+    def chunk_bytes(self) -> int:
+        """Working memory of one chunk of probes (core.cluster's estimate): the rays, the dense
+        (surface transfer rows × rays) hit gather and the chunk's matrices."""
+        s = self.settings
+        rows = 3 * (self.surface_order or 0) ** 2
+        probes = max(1, s.chunk_rays // s.samples)
+        return s.chunk_rays * (96 + 8 * rows) + probes * self.no2 * self.ni2 * 3 * 4 * 3
+
     # -- surfaces --------------------------------------------------------------------------
     def _given_transfer(self, given: dict) -> np.ndarray:
         sc = self.scene
