@@ -79,19 +79,19 @@ def test_transfer_with_bounces_equals_the_local_bake(dask):
 
 
 def test_a_worker_killed_mid_bake_gives_the_same_bytes(dask):
-    """The second worker process is SIGKILLed in the first bounce round, after both hold hit
-    records: its running tasks and its held records are recomputed elsewhere (its nanny
-    restarts it, the upload plugin gives the new process the code)."""
+    """The worker process holding the most hit records is SIGKILLed in the first bounce round:
+    its running tasks and its held records are recomputed elsewhere (its nanny restarts it,
+    the upload plugin gives the new process the code)."""
     _, client = dask
     local = jobs.run(transfer.TransferBake(scene(20), bounce_settings(chunk_rays=1 << 10)))
     pids = client.run(os.getpid)
-    victim = sorted(pids)[1]
     killed = []
 
     def progress(p):
         if p.stage.startswith("bounce 1") and not killed:
-            held = client.has_what()
-            assert all(held.get(w) for w in pids), "both workers hold data before the kill"
+            held = {w: [k for k in keys if str(k).startswith("prt-trace-")] for w, keys in client.has_what().items()}
+            victim = max(pids, key=lambda w: len(held.get(w, ())))
+            assert held[victim], "the victim holds hit records of the trace pass"
             os.kill(pids[victim], signal.SIGKILL)
             killed.append(victim)
 
@@ -113,7 +113,8 @@ def test_volume_equals_the_local_bake(dask):
     assert_same_result(local, res)
     stages = {p.stage.split(" ")[0] + (" " + p.stage.split(" ")[1] if p.stage.startswith("surface") else "")
               for p in seen}
-    assert {"surface trace", "surface bounce", "probe"} <= stages
+    assert {"surface trace", "surface bounce", "probe", "offset"} <= stages
+    assert res.metadata["probes_offset"] > 0  # the offset passes (round data: the offsets) ran
 
 
 def test_texel_equals_the_local_bake(dask):
@@ -142,6 +143,19 @@ def test_closing_the_steps_cancels_every_task(dask):
     it.close()  # what Ctrl-C or Esc does
     assert job.result is None
     assert not client.futures, "no future of the bake is left on the cluster"
+
+
+def test_ctrl_c_mid_bake_cancels_every_task(dask):
+    _, client = dask
+    job = transfer.TransferBake(scene(20), bounce_settings(chunk_rays=1 << 9))
+
+    def progress(p):
+        if p.stage.startswith("bounce"):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        cluster.run(job, client, progress=progress)
+    assert job.result is None and not client.futures
 
 
 def test_memory_is_estimated_and_a_job_too_big_refused(dask, monkeypatch):
