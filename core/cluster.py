@@ -378,7 +378,7 @@ class _Mapper:
     def _outputs(self, ps, job, func, shared):
         c = self.client
         state = self._state(job)
-        args = []
+        args, sent = [], []
         for a in shared:  # the round's data: sent once, every chunk of the pass reads it
             if isinstance(a, np.ndarray) or (a is not None and not isinstance(a, (int, float, str, bool))):
                 t0 = time.perf_counter()
@@ -386,6 +386,7 @@ class _Mapper:
                 a = c.scatter(a, broadcast=True, hash=False, direct=True)
                 self.stats["broadcast_s"] += time.perf_counter() - t0
                 self.futures.append(a)
+                sent.append(a)
             args.append(a)
         stage = ps.stage.replace(" ", "-").replace("/", "of")
 
@@ -414,6 +415,7 @@ class _Mapper:
 
         queue = collections.deque()
         it = iter(groups)
+        any_held = False
         try:
             for group in it:
                 queue.append(submit(group))
@@ -436,6 +438,10 @@ class _Mapper:
                     yield out
                 if not held:
                     full.release()  # nothing of it is read later
+                any_held |= held
+            if not any_held:  # no output of the pass needs the round data to be recomputed
+                for a in sent:
+                    a.release()
         finally:
             if queue:  # cancelled, interrupted or failed: stop the rest of the pass
                 c.cancel([f for pair in queue for f in pair], force=True)
