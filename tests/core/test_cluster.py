@@ -190,6 +190,16 @@ def test_cli_scheduler_option_writes_the_local_bytes(dask, tmp_path, capsys):
     for k in a.files:
         if k != "metadata":
             assert np.array_equal(a[k], b[k]), k
+    vol = [str(tmp_path / "ball.obj"), str(tmp_path / "floor.obj"), "--bounds", "-1,-1,-0.4,1,1,1",
+           "--resolution", "3,3,3", "--order", "2", "--order-in", "2", "--samples", "32", "--surface-samples", "8",
+           "--workers", "2"]
+    assert cli.main(["volume", *vol, "--out", str(tmp_path / "vl.npz")]) == 0
+    assert cli.main(["volume", *vol, "--scheduler", c.address, "--out", str(tmp_path / "vd.npz")]) == 0
+    a, b = np.load(tmp_path / "vl.npz"), np.load(tmp_path / "vd.npz")
+    assert sorted(a.files) == sorted(b.files)
+    for k in a.files:
+        if a[k].dtype.kind != "U":  # metadata (JSON, with timings)
+            assert np.array_equal(a[k], b[k]), k
     capsys.readouterr()
     assert cli.main(["bake", *common, "--scheduler", "tcp://127.0.0.1:9", "--out", str(tmp_path / "x.npz")]) == 2
     err = capsys.readouterr().err
