@@ -72,6 +72,7 @@ Relighting, interpolation with the leak rule, SH gradients, PCA compression and 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from typing import NamedTuple
@@ -413,6 +414,26 @@ class VolumeBake(jobs.ChunkedJob):
         self._stats = None
         self.timings["prepare_s"] = time.perf_counter() - t0
 
+    # -- cluster workers (core.cluster) ----------------------------------------------------
+    # Driver-side state: results being assembled, the surface job (its passes ship their own
+    # state), the offsets (an argument of _trace), the given transfer (laid out by _set_surface).
+    local_only = ("engine", "surface", "matrix", "back_fraction", "moved", "_stats", "offset", "_T")
+
+    def __getstate__(self):  # also on a worker (Dask copies states between workers)
+        eng = self.__dict__.get("engine")
+        return {**super().__getstate__(), "_worker_backend": eng.backend if eng is not None else self._worker_backend}
+
+    def worker_setup(self):
+        self.engine = self.scene.build_engine(self._worker_backend)
+
+    def chunk_bytes(self) -> int:
+        """Working memory of one chunk of probes (core.cluster's estimate): the rays, the dense
+        (surface transfer rows × rays) hit gather and the chunk's matrices."""
+        s = self.settings
+        rows = 3 * (self.surface_order or 0) ** 2
+        probes = max(1, s.chunk_rays // s.samples)
+        return s.chunk_rays * (96 + 8 * rows) + probes * self.no2 * self.ni2 * 3 * 4 * 3
+
     # -- surfaces --------------------------------------------------------------------------
     def _given_transfer(self, given: dict) -> np.ndarray:
         sc = self.scene
@@ -493,11 +514,13 @@ class VolumeBake(jobs.ChunkedJob):
         self._Tt = Tt
 
     # -- one chunk of probes -----------------------------------------------------------------
-    def _trace(self, rows: np.ndarray) -> _Traced:
+    def _trace(self, offset: np.ndarray, rows: np.ndarray) -> _Traced:
+        """Trace probes ``rows`` at ``offset[rows]`` (the (P, 3) offsets are an argument, not
+        state: a cluster run ships them once per pass, :mod:`core.cluster`)."""
         s = self.settings
         S, Pc = s.samples, len(rows)
         eng = self.engine
-        org, dirs = self.ray_batch(rows)
+        org, dirs = self.ray_batch(rows, offset)
         hits = eng.intersect(org, dirs, local=True)  # u, v, t come with it at ~5 % over closest_prim
         prim = hits.prim
         hr = np.flatnonzero(prim >= 0)
@@ -622,13 +645,15 @@ class VolumeBake(jobs.ChunkedJob):
                 f"({self.no2}x{self.ni2}x3 float32 each)",
                 "lower the resolution or the orders (--order/--order-in)")
 
-    def ray_batch(self, rows: np.ndarray):
+    def ray_batch(self, rows: np.ndarray, offset: np.ndarray | None = None):
         """The exact rays the bake traces for probes ``rows`` (flat indices) at their current
-        offsets, in the tracer frame: ``origins, dirs (len(rows)·S, 3) float32``, probe-major
-        (ray ``p·S + k``). Public so the benchmark measures the ray engine on these rays."""
+        offsets (or ``offset`` (P, 3)), in the tracer frame: ``origins, dirs (len(rows)·S, 3)
+        float32``, probe-major (ray ``p·S + k``). Public so the benchmark measures the ray
+        engine on these rays."""
         S = self.settings.samples
         R = self._R[rows]
-        org = np.repeat(self.engine.to_local(self.points[rows] + self.offset[rows]), S, axis=0)
+        off = self.offset if offset is None else offset
+        org = np.repeat(self.engine.to_local(self.points[rows] + off[rows]), S, axis=0)
         dirs = frames.rotate_directions(R, self._local_dirs32)  # fixed order: the same rays on any CPU
         return org, dirs
 
@@ -671,7 +696,7 @@ class VolumeBake(jobs.ChunkedJob):
             st["front_h"][rows], st["front_n"][rows] = out.front_h, out.front_n
 
         per_ray = s.samples
-        yield Pass("probe", self._chunks(np.arange(P)), self._trace, store,
+        yield Pass("probe", self._chunks(np.arange(P)), functools.partial(self._trace, self.offset), store,
                    cost=lambda r: len(r) * per_ray, rays=lambda r: len(r) * per_ray)
         if not s.virtual_offset:
             return
@@ -698,7 +723,7 @@ class VolumeBake(jobs.ChunkedJob):
                         st[k][w] = old[k][iw]
                     stuck[w] = True
 
-            yield Pass(f"offset {step + 1}", self._chunks(rows), self._trace, store_moved,
+            yield Pass(f"offset {step + 1}", self._chunks(rows), functools.partial(self._trace, self.offset), store_moved,
                        cost=lambda r: 0.0, rays=lambda r: len(r) * per_ray)
 
     def _proposals(self, stuck: np.ndarray):
