@@ -293,7 +293,7 @@ def main(argv=None):
     baked_path = os.path.join(out, "demo_baked.blend")
     scene = bake(addon, scene_path, baked_path, args.order, args.samples)
     log(f"baked + preview: {baked_path} ({time.time() - t0:.1f} s so far)")
-    preview = __import__(addon.__name__ + ".addon.preview", fromlist=["preview"])
+    preview = __import__(addon.__name__ + ".addon.preview.objects", fromlist=["objects"])
     export = __import__(addon.__name__ + ".addon.export", fromlist=["export"])
     for name in OBJECTS:
         pv = bpy.data.objects[name].prt_preview
