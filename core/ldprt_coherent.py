@@ -52,7 +52,7 @@ import numpy as np
 TOLERANCE = 0.003
 SMOOTHNESS = 0.05
 SWEEPS = 1
-SWEEP_ITERATIONS = 3
+SWEEP_ITERATIONS = 3  # LM iterations of the warm-started candidate (0: no LM candidate; measured: texel maps and Spot lose a third of the gain)
 REORDER = 0.5  # a lobe permutation must cut the lobe distance to the neighbours below this fraction
 TRIGGER = 0.03  # a triangle whose centroid error exceeds its corners' fit error by this much gets its corners refitted (0.01 measured no better, 2x slower)
 ENERGY_LIMIT = 1.25  # lobe energies (bands >= 1) summed, relative to the transfer's: a refit may not exceed it
@@ -449,8 +449,9 @@ class Smoother:
         cands = [(s_m, G_m, self.err2[rows], False)]
         if self.alt is not None:  # the traversal's order and signs (the same functions)
             cands.append((self.alt[0][rows], self.alt[1][rows], self.err2[rows], False))
-        cands += [(target, G_t, ldprt._sq_error(r_t), True),
-                 ldprt._refine(target.copy(), tt, order, self.iterations, target, mu, stop) + (True,)]
+        cands.append((target, G_t, ldprt._sq_error(r_t), True))
+        if self.iterations:
+            cands.append(ldprt._refine(target.copy(), tt, order, self.iterations, target, mu, stop) + (True,))
         for s_c, G_c, e_c, resign in cands:
             if resign:
                 s_c, G_c = _flip(s_c, G_c, np.einsum("nki,nki->nk", s_c, own) < 0)
