@@ -308,3 +308,18 @@ def test_texel_ldprt_maps_are_coherent_over_the_texel_grid():
     got = ldprt_coherent.coherence_summary(ldprt_coherent.triangle_coherence(
         a["axes"].reshape(R * R, 3, 3)[rows], a["zh"].reshape(R * R, 3, 3, 3)[rows], t, f))
     assert abs(got["mean"] - c["after"]["mean"]) < 1e-3 * max(1.0, c["after"]["mean"])
+
+
+def test_coherent_fit_job_is_deterministic_and_matches_fit(spot3):
+    """The job's coherence passes (colour classes in row chunks, on the pool) give exactly the
+    single-threaded fit(..., faces=...), for any worker count; the metadata carries the figure."""
+    t, f = spot3
+    t = t[:1200]
+    f = f[(f < 1200).all(axis=1)]
+    ref = ldprt.fit(t, 2, faces=f)
+    for workers in (1, 2):
+        r = jobs.run(ldprt.FitJob({"s": t}, ldprt.Settings(lobes=2, workers=workers), faces={"s": f}))
+        for k, want in zip(("axes", "zh", "error"), ref):
+            np.testing.assert_array_equal(r.arrays["s"][k], want)
+        c = r.metadata["coherence"]["targets"]["s"]
+        assert c["after"]["mean"] <= c["before"]["mean"] and r.metadata["coherence"]["tolerance"] == ldprt_coherent.TOLERANCE
