@@ -78,8 +78,9 @@ FIELDS = (
 )
 SIGN_RULE = ("axis chosen so that the lobe's band-1 coefficient summed over channels is >= 0; a lobe whose "
              "band-1 part is below 1e-3 of its coefficient norm faces the vertex normal instead; in a fit with "
-             "faces this holds at one seed vertex per connected part, every other vertex orders and signs its "
-             "lobes to agree with its already-fitted neighbours (s . s_neighbour >= 0)")
+             "faces a vertex may instead sign (and order) its lobes to agree with its neighbours' axes "
+             "(s . s_neighbour >= 0) where that lowers the error of the lobes interpolated across its "
+             "triangles (core.ldprt_coherent); either way (s, z_l) and (-s, (-1)^l z_l) are the same lobe")
 SIGN_BAND1 = 1e-3
 FORMULA = ("lobe SH f_lm = c_l z_l Y_lm(s), c_l = sqrt(4 pi/(2l+1)); exit radiance = "
            "sum_k sum_l z_klc T_lc(s_k), T_lc(s) = c_l sum_m L_lmc Y_lm(s)")
@@ -99,12 +100,8 @@ _RIDGE = 1e-7
 ENERGY_PENALTY = 3e-4
 _FD_STEP = 1e-6
 _CONVERGED = 1e-6
-_CHUNK = 16384
+_CHUNK = 16384  # vertices per vectorised block (bounds the Jacobian's memory)
 SINGLE_LOBE_ITERATIONS = 3
-# Refinement steps for intermediate lobe counts (the final count gets ``iterations``):
-# measured on the bunny at order 4, K = 3: 2 steps give the full-refinement error within 3 %
-# at half the time.
-INTERMEDIATE_ITERATIONS = 2  # vertices per vectorised block (bounds the Jacobian's memory)
 
 
 COHERENCE_FIGURE = ("per triangle: relative L2 error over the sphere of the lobes interpolated to the centroid "
@@ -351,13 +348,6 @@ def _band2_axis(t, fallback):
     dead = np.abs(w).max(axis=1) <= 1e-24
     axis[dead] = fallback[dead]
     return axis
-
-
-# Start directions tried for an added lobe besides the residual's own axes: the 6 vertices
-# of an icosahedron's upper half (antipodes are the same lobe).
-_PHI = (1.0 + math.sqrt(5.0)) / 2.0
-_STARTS = np.array([[0, 1, _PHI], [0, -1, _PHI], [1, _PHI, 0], [-1, _PHI, 0], [_PHI, 0, 1], [-_PHI, 0, 1]],
-                   dtype=np.float64) / math.sqrt(1.0 + _PHI * _PHI)
 
 
 def _best_new_axis(s, resid, t, order, fallback=None):

@@ -351,12 +351,6 @@ def _triangle_sq_error(s, G, faces, t, order, tris):
     return _centroid_sq_error(s[f].sum(axis=1), G[f].sum(axis=1), t[f].mean(axis=1), order)
 
 
-def sh_band_of(order):
-    from . import sh
-
-    return sh.band_of(order)
-
-
 class Smoother:
     """Steps 2–3 (module docstring) on the state ``s, G, err2`` (changed in place by
     :meth:`apply`). Per sweep: :meth:`flag`, then for every colour class its rows in chunks:
