@@ -81,3 +81,16 @@ def test_layouts_and_modifiers_do_not_collide(addon):
         for other in writers:
             if other is not w:
                 assert not any(other.owns_name(n) for n in names), (w.kind, other.kind)
+
+
+def test_every_writer_follows_the_one_write_signature(addon):
+    """``write(obj, inp, data, entry, **options)`` (``addon/storage/writer.py``): four positional
+    parameters, every further one a keyword with a default, so the shared code can call any
+    product's writer the same way."""
+    import inspect
+
+    for kind, p in _mods(addon)["addon.products"].PRODUCTS.items():
+        params = list(inspect.signature(p.writer.write).parameters.values())
+        assert [q.name for q in params[:2]] == ["obj", "inp"], (kind, params)
+        assert len(params) >= 4 and all(q.default is inspect.Parameter.empty for q in params[:4]), (kind, params)
+        assert all(q.default is not inspect.Parameter.empty for q in params[4:]), (kind, params)
