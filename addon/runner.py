@@ -107,38 +107,47 @@ class BakeRunner(StepsRunner):
     on bad input (settings, named receivers).
 
     Subclasses add what follows the traced job (:meth:`_post_steps`) and what a finished bake
-    writes (:meth:`finish`)."""
+    writes (:meth:`finish`); a runner whose set-up differs altogether (the probe volume's)
+    writes its own ``__init__`` from :meth:`_begin` and :meth:`_checked`."""
 
     def __init__(self, context, product, receivers=None, settings: dict | None = None, log=None):
-        kind = product.kind
-        self.t0 = time.perf_counter()
-        self.log = log if log is not None else Log()
-        self.scene = context.scene
-        self.view_layer = context.view_layer
+        self._begin(context, log, product.kind, product.writer)
         self.product = product
-        self.kind, self.writer = product.kind, product.writer   # what is baked, where it goes
         given = dict(settings) if settings is not None else settings_from_scene(self.scene, product)
-        fields = {f.name for f in self.product.core.FIELDS}
-        unknown = sorted(set(given) - fields)
-        if unknown:
-            raise ValueError(f"unknown {kind} setting(s): {', '.join(unknown)}")
         # cheap checks (the one validate()) before the (possibly slow) extraction
-        core_settings = self.product.settings_type(**{"workers": _workers(), **given}).validate()
-        self.settings = {name: getattr(core_settings, name) for name in sorted(fields)}
-        self.core_settings = core_settings
+        self._checked(given, product.fields,
+                      lambda s: product.settings_type(**{"workers": _workers(), **s}).validate())
         # Only the cheap checks run here (roles, named receivers: ValueError as before). Reading
         # the meshes and building the BVH (seconds in big scenes) are the generator's first
         # steps, so both drivers show progress and can cancel from the first moment.
         self._pairs = extract.plan(self.view_layer, receivers)
         self.receivers = [o.name for o, r in self._pairs if r == "receiver"]
-        self.inputs = []
+        self._steps = self._all_steps(self.core_settings)   # a generator: nothing runs before step()
+
+    def _begin(self, context, log, kind: str, writer):
+        """What every runner starts from: the clock, the log, the scene, what is baked
+        (``kind``) and where it goes (``writer``), nothing extracted, baked or written yet."""
+        self.t0 = time.perf_counter()
+        self.log = log if log is not None else Log()
+        self.scene = context.scene
+        self.view_layer = context.view_layer
+        self.kind, self.writer = kind, writer
+        self.receivers, self.inputs, self.written = [], [], []
         self.bake = _NotStarted()  # the core job, once the scene is extracted
-        self._steps = self._all_steps(core_settings)   # a generator: nothing runs before step()
         self.progress = None
         self.done = False
         self.cancelled = False
-        self.written = []
         self.reused = False        # reuse_trace(): the rays of a previous run were reused
+
+    def _checked(self, given: dict, fields, validate):
+        """``given`` settings checked against the table ``fields`` (unknown names) and by
+        ``validate(given) -> core settings``: sets :attr:`core_settings` and :attr:`settings`."""
+        names = {f.name for f in fields}
+        unknown = sorted(set(given) - names)
+        if unknown:
+            raise ValueError(f"unknown {self.kind} setting(s): {', '.join(unknown)}")
+        self.core_settings = validate(given)
+        self.settings = {name: getattr(self.core_settings, name) for name in sorted(names)}
 
     def _all_steps(self, core_settings):
         """Extraction (one object per step), then scene preparation and BVH build (one step,

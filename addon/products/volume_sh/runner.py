@@ -1,6 +1,6 @@
 """The probe-volume bake from the scene: :class:`VolumeRunner` (the runner interface of
 :mod:`.modal`: ``advance``, ``run_blocking``, ``cancel``, ``fraction``, ``status_text``, ``log``,
-like :class:`.runner.BakeRunner`).
+a :class:`addon.runner.BakeRunner`).
 
 Construction does the cheap checks (``ValueError`` with the reason: not a Light Probe Volume,
 a rotated box, bad settings, no geometry); the steps then extract every mesh that renders
@@ -12,15 +12,11 @@ result to the product's writer (:mod:`.storage.volume_images`) in one go.
 """
 from __future__ import annotations
 
-import time
-
 import bpy
 
 from ....core import volume as core_volume
 from ....core.jobs import Progress
-from ....core.log import Log
 from ... import extract, runner, settings_props
-from ...modal import StepsRunner
 from . import object as volume_object
 from . import probe_lit
 from . import writer as volume_writer
@@ -43,9 +39,7 @@ def probe_lit_objects(view_layer) -> list:
             if getattr(getattr(o, "prt_probe", None), "mode", "NONE") != "NONE"]
 
 
-class VolumeRunner(StepsRunner):
-    LABEL = "PRT volume bake"
-
+class VolumeRunner(runner.BakeRunner):
     """One volume bake of Light Probe Volume ``volume`` (an object or its name).
 
     settings : core settings (default: the object's ``prt_volume``); exclude : names of
@@ -53,16 +47,17 @@ class VolumeRunner(StepsRunner):
     ``"packed"`` | ``"file"`` (default: the object's choice); surface_transfer : optional
     ``{mesh name: (V, n², 3)}`` world-frame transfer of the same meshes to reuse, or a callable
     ``(extracted inputs) -> that dict or None`` asked once the scene is extracted.
+
+    The shared :class:`addon.runner.BakeRunner`'s start (:meth:`_begin`), settings check
+    (:meth:`_checked`), extraction (:func:`addon.runner.extract_steps`), driving and cancel;
+    its own target (the volume object), scene (everything but the probe-lit objects) and write.
     """
+
+    LABEL = "PRT volume bake"
 
     def __init__(self, context, volume, settings: dict | None = None, log=None, storage: str | None = None,
                  exclude=(), surface_transfer: dict | None = None):
-        self.t0 = time.perf_counter()
-        self.log = log if log is not None else Log()
-        self.scene = context.scene
-        self.view_layer = context.view_layer
-        self.writer = volume_writer.WRITER
-
+        self._begin(context, log, KIND, volume_writer.WRITER)
         obj = bpy.data.objects.get(volume) if isinstance(volume, str) else volume
         if obj is None:
             raise ValueError(f"No such object: {volume!r} (the volume must be a Light Probe Volume)")
@@ -74,14 +69,9 @@ class VolumeRunner(StepsRunner):
         self.view_layer.update()  # matrix_world after edits made since the last evaluation
         bounds, res = volume_object.grid(obj)
         given = dict(settings) if settings is not None else settings_from_object(obj)
-        fields = {f.name for f in core_volume.FIELDS}
-        unknown = sorted(set(given) - fields)
-        if unknown:
-            raise ValueError(f"unknown {KIND} setting(s): {', '.join(unknown)}")
-        core_settings = core_volume.VolumeSettings(bounds=bounds, resolution=res,
-                                                   **{"workers": runner._workers(), **given}).validate()
-        self.core_settings = core_settings
-        self.settings = {name: getattr(core_settings, name) for name in sorted(fields)}
+        self._checked(given, core_volume.FIELDS, lambda s: core_volume.VolumeSettings(
+            bounds=bounds, resolution=res, **{"workers": runner._workers(), **s}).validate())
+        core_settings = self.core_settings
         self.storage = (storage or obj.prt_volume.storage).lower()
         if self.storage not in ("packed", "file"):
             raise ValueError(f"volume storage must be 'packed' or 'file', got {storage!r}")
@@ -98,14 +88,7 @@ class VolumeRunner(StepsRunner):
         if not self._pairs and not self._instances_possible(vis):
             raise ValueError("Nothing for the probes to see: no mesh renders in the view layer "
                              "(a volume needs the scene's geometry around it)")
-        self.receivers = []
-        self.inputs = []
-        self.bake = runner._NotStarted()
         self._steps = self._all_steps(core_settings)
-        self.progress = None
-        self.done = False
-        self.cancelled = False
-        self.written = []
 
     def _instances_possible(self, vis) -> bool:
         return any(((o.type in extract.OCCLUDER_TYPES and o.type != "MESH") or o.is_instancer)
@@ -128,15 +111,7 @@ class VolumeRunner(StepsRunner):
                                       surface_transfer=given)
         yield from runner.job_steps(self.bake)
 
-    # ---- driving: step / advance / fraction / status_text from modal.StepsRunner
-    def cancel(self):
-        """Abandon the bake between chunks; nothing is written."""
-        if self.done and self.written:
-            return
-        self.cancelled = True
-        self.bake.cancel()
-        self._steps.close()  # shuts the core's worker pool down
-
+    # ---- driving (step / advance / fraction / status_text) and cancel: runner.BakeRunner's
     def finish(self):
         """Write the volume (call once, after the bake completed). Returns ``[volume name]``."""
         if not self.done or self.bake.result is None:
