@@ -136,6 +136,14 @@ def cli_bake(argv) -> int:
                     os.remove(tmp)
 
 
+class _Fail(Exception):
+    """End the run with exit ``code`` after printing ``message`` (``prt_bake: error: …``)."""
+
+    def __init__(self, code: int, message: str):
+        super().__init__(message)
+        self.code = code
+
+
 def _bake(argv, stop, temps) -> int:
     try:
         args = build_parser().parse_args(list(argv))
@@ -144,104 +152,128 @@ def _bake(argv, stop, temps) -> int:
         return EXIT_USAGE
     except _HelpExit as ex:
         return EXIT_OK if ex.status == 0 else EXIT_USAGE
+    try:
+        path, out, png = _check_paths(args)
+        _check_stages(args)
+        stop.check()
+        context = _open(args, path, stop)
+        plans, receivers = _prepare(args, context)
+        job, written = _surface_bake(args, context, path, receivers, stop)
+        extra = _after_bake(args, context, plans, job, written, stop)
+        _render_and_save(context.scene, out, png, written + extra, temps, stop)
+    except _Fail as ex:
+        _err(str(ex))
+        return ex.code
+    return EXIT_OK
+
+
+def _check_paths(args):
+    """The scene, the save target and the render target, checked before anything runs (every
+    file this run will write must be writable: up front, not after a long bake)."""
     path = os.path.abspath(args.scene)
     if not os.path.isfile(path):
-        _err(f"no such file: {args.scene}")
-        return EXIT_USAGE
+        raise _Fail(EXIT_USAGE, f"no such file: {args.scene}")
     if not os.access(path, os.R_OK):
-        _err(f"cannot read {args.scene}")
-        return EXIT_USAGE
+        raise _Fail(EXIT_USAGE, f"cannot read {args.scene}")
     if args.output is None and not args.in_place:
-        _err(f"say where to save the bake: --output OUT.blend, or --in-place to overwrite {args.scene}")
-        return EXIT_USAGE
+        raise _Fail(EXIT_USAGE, f"say where to save the bake: --output OUT.blend, or --in-place to overwrite "
+                                f"{args.scene}")
     out = os.path.abspath(args.output) if args.output is not None else path
-    # Up front, not after a long bake: every file this run will write must be writable.
     problem = fileio.writable_dir_problem(out)
     if problem:
-        _err(f"cannot save to {out}: {problem}")
-        return EXIT_USAGE
+        raise _Fail(EXIT_USAGE, f"cannot save to {out}: {problem}")
     png = os.path.abspath(args.render) if args.render is not None else None
     if png is not None:
         problem = fileio.writable_dir_problem(png)
         if problem:
-            _err(f"cannot write the render to {png}: {problem}")
-            return EXIT_USAGE
-    for kind in ("check", "problem"):   # usage problems (exit 2), then the core's own checks (exit 1)
+            raise _Fail(EXIT_USAGE, f"cannot write the render to {png}: {problem}")
+    return path, out, png
+
+
+def _check_stages(args):
+    """Every stage's usage problems (exit 2), then the core's own checks (exit 1), before the
+    file is opened."""
+    for kind, code in (("check", EXIT_USAGE), ("problem", EXIT_FAIL)):
         for product in _stages():
             hook = _hook(product, kind)
             problem = hook(args) if hook is not None else ""
             if problem:
-                _err(problem)
-                return EXIT_USAGE if kind == "check" else EXIT_FAIL
-    stop.check()
+                raise _Fail(code, problem)
+
+
+def _open(args, path, stop):
     try:
         bpy.ops.wm.open_mainfile(filepath=path)
     except RuntimeError as ex:
-        _err(f"cannot open {args.scene}: {ex}")
-        return EXIT_USAGE
+        raise _Fail(EXIT_USAGE, f"cannot open {args.scene}: {ex}") from None
     extract.test_pause("open")
     stop.check()
     context = bpy.context
-    scene = context.scene
     if context.mode != "OBJECT":  # a file saved in Edit Mode: its edit mesh would win on save
         try:
             bpy.ops.object.mode_set(mode="OBJECT")
         except RuntimeError as ex:
-            _err(f"cannot leave {context.mode} mode: {ex}")
-            return EXIT_FAIL
+            raise _Fail(EXIT_FAIL, f"cannot leave {context.mode} mode: {ex}") from None
+    return context
+
+
+def _prepare(args, context):
+    """Every stage's options checked against the open file before any bake (``{kind: plan}``),
+    and the receivers (None: the file's selection)."""
     plans = {}
-    try:   # every stage's options checked against the open file before any bake
+    try:
         for product in _stages():
             prepare = _hook(product, "prepare")
             plans[product.kind] = prepare(args, context) if prepare is not None else None
     except ValueError as ex:
-        _err(str(ex))
-        return EXIT_FAIL
+        raise _Fail(EXIT_FAIL, str(ex)) from None
     excluded = {o for product in _stages() if _hook(product, "excluded") is not None
                 for o in product.cli.excluded(plans[product.kind])}
     receivers = None
     if args.objects is not None:
         receivers = [n.strip() for n in args.objects.split(",") if n.strip()]
         if not receivers:
-            _err("--objects needs at least one object name")
-            return EXIT_USAGE
+            raise _Fail(EXIT_USAGE, "--objects needs at least one object name")
     else:
         sel = [o.name for o in context.view_layer.objects
                if o.type == "MESH" and o.select_get() and o.visible_get()]
         if not sel:
             receivers = [o.name for o in extract_visible(context.view_layer) if o not in excluded]
             _info("nothing selected in the file: baking every mesh that renders")
+    return plans, receivers
+
+
+def _surface_bake(args, context, path, receivers, stop):
+    """The surface bake of ``--target`` (the stage whose TARGET it is) with the default
+    product's settings: run and written. Returns ``(runner, written names)``."""
     base = products.get(products.DEFAULT_KIND)        # the surface bake's settings are its
-    settings = base.cli.settings(args, scene, base)
+    settings = base.cli.settings(args, context.scene, base)
     surface = _targets()[args.target]
     more = "".join(product.cli.describe(args) for product in _stages()
                    if product is not base and _hook(product, "describe") is not None)
     _info(f"baking {os.path.basename(path)}: {base.cli.describe(settings)}{more}")
     try:
         job = surface.cli.make_runner(args, context, receivers, settings)
-    except ValueError as ex:
-        _err(str(ex))
-        return EXIT_FAIL
-    _info("receivers: " + ", ".join(job.receivers))
-    try:
+        _info("receivers: " + ", ".join(job.receivers))
         _run(job, stop)
-    except ValueError as ex:
-        _err(str(ex))
-        return EXIT_FAIL
-    stop.check()
-    try:
+        stop.check()
         written = job.finish()
     except ValueError as ex:
-        _err(str(ex))
-        return EXIT_FAIL
+        raise _Fail(EXIT_FAIL, str(ex)) from None
     for level, msg in job.log.messages():
         print(f"prt_bake: {level.lower()}: {msg}", file=sys.stderr)
     if not written:
-        _err("the bake finished but no object could be written")
-        return EXIT_FAIL
+        raise _Fail(EXIT_FAIL, "the bake finished but no object could be written")
     _info(f"baked {len(written)} object(s): {', '.join(written)}")
     stop.check()
-    extra = []  # further objects the saved file must list (volume, probe-lit objects)
+    return job, written
+
+
+def _after_bake(args, context, plans, job, written, stop) -> list:
+    """The stages' further bakes (the volume), the preview (``--preview`` / ``--render``), the
+    stages' further previews (probe-lit objects). Returns the further objects the saved file
+    must list."""
+    extra = []
     for product in _stages():
         after = _hook(product, "after_bake")
         if after is None:
@@ -249,16 +281,14 @@ def _bake(argv, stop, temps) -> int:
         try:
             extra += after(plans[product.kind], context, job, lambda r: _run(r, stop), _info)
         except ValueError as ex:
-            _err(str(ex))
-            return EXIT_FAIL
+            raise _Fail(EXIT_FAIL, str(ex)) from None
         stop.check()
     if args.preview or args.render:
         try:
             with _kept_selection(context.view_layer):
                 _setup_preview(context, written)
         except Exception as ex:  # noqa: BLE001 - another module's code: report, never a traceback
-            _err(f"preview set-up failed: {ex}")
-            return EXIT_FAIL
+            raise _Fail(EXIT_FAIL, f"preview set-up failed: {ex}") from None
         _info("preview set up")
     stop.check()
     for product in _stages():
@@ -269,11 +299,16 @@ def _bake(argv, stop, temps) -> int:
         try:
             extra += after(plans[product.kind], context, log, preview_objects.remove)
         except ValueError as ex:
-            _err(str(ex))
-            return EXIT_FAIL
+            raise _Fail(EXIT_FAIL, str(ex)) from None
         for _level, msg in log.messages():
             _info(msg)
     stop.check()
+    return extra
+
+
+def _render_and_save(scene, out, png, names, temps, stop):
+    """Render (``--render``) and save to temporary files beside the targets, check both, and
+    rename them into place as the very last step."""
     png_tmp = None
     if png is not None:
         png_tmp = fileio.temp_name(png)
@@ -286,8 +321,7 @@ def _bake(argv, stop, temps) -> int:
         except (_Interrupted, KeyboardInterrupt):
             raise
         except Exception as ex:  # noqa: BLE001
-            _err(f"render failed: {ex}")
-            return EXIT_FAIL
+            raise _Fail(EXIT_FAIL, f"render failed: {ex}") from None
     stop.check()
     blend_tmp = fileio.temp_name(out)
     temps.append(blend_tmp)
@@ -296,12 +330,11 @@ def _bake(argv, stop, temps) -> int:
         extract.test_pause("save")
         stop.check()
         fileio.fsync_file(blend_tmp)
-        verify_blend(blend_tmp, written + extra)
+        verify_blend(blend_tmp, names)
     except _Interrupted:
         raise
     except (RuntimeError, OSError) as ex:
-        _err(f"cannot save {out}: {ex}")
-        return EXIT_FAIL
+        raise _Fail(EXIT_FAIL, f"cannot save {out}: {ex}") from None
     stop.check()
     # The last step: both files complete and checked; rename them into place.
     try:
@@ -312,12 +345,10 @@ def _bake(argv, stop, temps) -> int:
             os.replace(png_tmp, png)
         fileio.fsync_dir(os.path.dirname(out))
     except OSError as ex:
-        _err(f"cannot save {out}: {ex}")
-        return EXIT_FAIL
+        raise _Fail(EXIT_FAIL, f"cannot save {out}: {ex}") from None
     if png is not None:
         _info(f"rendered {png}")
     _info(f"saved {out}")
-    return EXIT_OK
 
 
 def _run(job, stop, interval=1.0):
