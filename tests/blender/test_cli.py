@@ -149,3 +149,20 @@ def test_cli_file_saved_in_edit_mode(cli, clean_scene, tmp_path):
     bpy.ops.wm.open_mainfile(filepath=str(src))
     plane = bpy.data.objects["Plane"]
     assert "prt_bake" in plane and S.prt_names(plane.data)
+
+
+def test_cli_options_are_the_published_ones(cli):
+    """The command line is generated from the products' stages and FIELDS: its option names (a
+    public interface: scripts and pipelines use them) stay exactly these."""
+    published = {"--bounces", "--cage", "--in-place", "--ldprt", "--margin", "--mode", "--objects", "--order",
+                 "--order-in", "--output", "--preview", "--probe-lit", "--probe-lit-mode", "--render",
+                 "--resolution", "--samples", "--sampling", "--seed", "--selected-to-active", "--supersample",
+                 "--surface-samples", "--target", "--texel-storage", "--uv", "--volume", "--volume-storage"}
+    parser = cli.build_parser()
+    options = {o for a in parser._actions for o in a.option_strings if o.startswith("--") and o != "--help"}
+    assert options == published
+    by_dest = {a.dest: a for a in parser._actions}
+    assert tuple(by_dest["mode"].choices) == ("unshadowed", "shadowed", "interreflected")
+    assert tuple(by_dest["sampling"].choices) == ("cosine", "uniform")
+    assert tuple(by_dest["target"].choices) == ("vertices", "image") and by_dest["target"].default == "vertices"
+    assert all(by_dest[n].default is None for n in ("order", "samples", "bounces", "mode", "seed", "resolution"))
