@@ -49,6 +49,8 @@ import math
 
 import numpy as np
 
+from . import relight, zh_lobes
+
 TOLERANCE = 0.003
 SMOOTHNESS = 0.05
 SWEEPS = 1
@@ -278,15 +280,13 @@ def _pairs(graph, rows, mask=None):
 
 def align(graph, s, G, order, stop=None):
     """Step 1: lobe order and sign by one breadth-first traversal, in place (module docstring)."""
-    from . import ldprt
-
     V, K, _ = s.shape
     E = _energy(G, order)
     perms = np.array(list(itertools.permutations(range(K))))  # (P, K)
     done = np.zeros(V, bool)
     for layer in graph.layers():
         if stop is not None and stop():
-            raise ldprt.Stopped()
+            raise zh_lobes.Stopped()
         owner, w = _pairs(graph, layer, done)
         has = np.bincount(owner, minlength=len(layer)) > 0
         seeds, rest = layer[~has], layer[has]
@@ -333,11 +333,9 @@ def _corner_table(faces, V):
 def _centroid_sq_error(a_sum, g_sum, tbar, order):
     """Squared SH error (T,) of the lobes with summed corner axes ``a_sum`` (T, K, 3) and
     summed ``G`` (T, K, n, 3) (averaged: /3) against the interpolated transfer ``tbar``."""
-    from . import ldprt
-
     n = np.linalg.norm(a_sum, axis=-1, keepdims=True)
     a = a_sum / np.where(n > 1e-12, n, 1.0)
-    Y = ldprt._basis(a, order)  # (T, K, n²)
+    Y = zh_lobes._basis(a, order)  # (T, K, n²)
     d = -tbar
     for l in range(order):
         sl = slice(l * l, (l + 1) * (l + 1))
@@ -402,8 +400,6 @@ class Smoother:
     def refit(self, rows, stop=None):
         """Best lobes for ``rows`` (one colour class's, or part of it) against fixed neighbours:
         ``(rows, s, G, err2)`` for the rows that change."""
-        from . import ldprt
-
         s, G, t, order, faces = self.s, self.G, self.t, self.order, self.faces
         cptr, ctri, norm2 = self.cptr, self.ctri, self.norm2
         cnt = cptr[rows + 1] - cptr[rows]
@@ -436,16 +432,16 @@ class Smoother:
         limit = np.maximum(Er.sum(axis=1), ENERGY_LIMIT * self.band_norm2[rows])
         best_s, best_G, best_e, best = own, G[rows], self.err2[rows], cur
         changed = np.zeros(len(rows), bool)
-        G_t, r_t, _ = ldprt._solve(ldprt._basis(target, order), tt, order, target)
+        G_t, r_t, _ = zh_lobes._solve(zh_lobes._basis(target, order), tt, order, target)
         # the vertex's own lobes with the order and signs of its neighbours (the same function)
         owner_n, w = _pairs(self.graph, rows)
         s_m, G_m, _ = _match(own, G[rows], Er, R, self.perms, owner_n, s[w], G[w], order)
         cands = [(s_m, G_m, self.err2[rows], False)]
         if self.alt is not None:  # the traversal's order and signs (the same functions)
             cands.append((self.alt[0][rows], self.alt[1][rows], self.err2[rows], False))
-        cands.append((target, G_t, ldprt._sq_error(r_t), True))
+        cands.append((target, G_t, zh_lobes._sq_error(r_t), True))
         if self.iterations:
-            cands.append(ldprt._refine(target.copy(), tt, order, self.iterations, target, mu, stop) + (True,))
+            cands.append(zh_lobes._refine(target.copy(), tt, order, self.iterations, target, mu, stop) + (True,))
         for s_c, G_c, e_c, resign in cands:
             if resign:
                 s_c, G_c = _flip(s_c, G_c, np.einsum("nki,nki->nk", s_c, own) < 0)
@@ -467,13 +463,11 @@ class Smoother:
 
 def smooth(graph, faces, t, s, G, err2, order, sweeps=SWEEPS, iterations=SWEEP_ITERATIONS, stop=None):
     """Steps 2–3, single-threaded, in place (:class:`Smoother`)."""
-    from . import ldprt
-
     sm = Smoother(graph, faces, t, s, G, err2, order, iterations)
     for _ in range(sweeps):
         for rows in sm.flag():
             if stop is not None and stop():
-                raise ldprt.Stopped()
+                raise zh_lobes.Stopped()
             if len(rows):
                 sm.apply(sm.refit(rows, stop))
     return s, G, err2
@@ -494,15 +488,13 @@ def triangle_coherence(axes, zh, transfer, faces, light=None) -> np.ndarray:
     (axes averaged then normalised, coefficients averaged) against the interpolated transfer.
     With ``light`` (n², 3): instead the centroid's |radiance error| (RGB norm) relative to the
     mean |radiance| over the triangles."""
-    from . import ldprt, relight
-
     f = np.asarray(faces, dtype=np.int64)
     a = np.asarray(axes, dtype=np.float64)[f].mean(axis=1)
     n = np.linalg.norm(a, axis=-1, keepdims=True)
     a = np.where(n > 1e-12, a / np.where(n > 1e-12, n, 1.0), [0.0, 0.0, 1.0])
     z = np.asarray(zh, dtype=np.float64)[f].mean(axis=1)
     tc = np.asarray(transfer, dtype=np.float64)[f].mean(axis=1)
-    got = ldprt.to_sh(a, z).astype(np.float64)
+    got = zh_lobes.to_sh(a, z).astype(np.float64)
     if light is not None:
         x, y = relight.exit_radiance(got, light), relight.exit_radiance(tc, light)
         num = np.linalg.norm(x - y, axis=1)
