@@ -19,6 +19,12 @@ from test_export import NODE_PREFIX, SCRIPT, _ensure_validator
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 
+def _bake_arrays(path, name):
+    """The arrays of mesh ``name`` in an export npz (a ``core.cli`` bake file: ``NAME/key``)."""
+    with np.load(path) as d:
+        return {k[len(name) + 1:]: d[k] for k in d.files if k.startswith(name + "/")}
+
+
 @pytest.fixture
 def cli(addon):
     return importlib.import_module(addon.__name__ + ".addon.cli")
@@ -66,7 +72,7 @@ def test_export_threejs_contract(cli, core, scene_file, tmp_path):
     assert ext["engine"]["engine"] == "threejs" and ext["convention"]["condon_shortley_phase"] is False
     assert set(ext["products"]) == {"sh_transfer", "ldprt"}
     side = json.loads((folder / "baked.json").read_text())
-    npz = {e["name"]: np.load(folder / e["npz"]) for e in side["objects"]}
+    npz = {e["name"]: _bake_arrays(folder / e["npz"], e["name"]) for e in side["objects"]}
     assert all(e["ldprt"]["error_attribute"]["gltf"] == "_PRT_LDPRT_ERROR" for e in side["objects"])
     seen = set()
     for node_ in glb.doc["nodes"]:
@@ -90,7 +96,8 @@ def test_export_threejs_contract(cli, core, scene_file, tmp_path):
             np.testing.assert_allclose(T, want, atol=1e-6)
             assert pext["ldprt"]["lobes"] == 1
             assert "_PRT_LDPRT_ERROR" in attrs and pext["ldprt"]["error"] == "_PRT_LDPRT_ERROR"
-            ld_npz = np.load(folder / next(e for e in side["objects"] if e["name"] == node_["name"])["ldprt"]["npz"])
+            ld_npz = _bake_arrays(folder / next(e for e in side["objects"] if e["name"] == node_["name"])["ldprt"]["npz"],
+                                  node_["name"])
             np.testing.assert_allclose(glb.read(attrs["_PRT_LDPRT_ERROR"])[:, 0], ld_npz["error"][vmap], atol=1e-7)
             seen.add(node_["name"])
     assert seen == {"Ground", "Wall"}
@@ -136,7 +143,7 @@ def _threejs_runtime_relights_like_the_core(core, folder, side, npz, L, vol, pts
         vmap = np.array(got["vertex"], dtype=np.int64)
         rad = np.array(got["radiance"]).reshape(-1, 3)
         np.testing.assert_allclose(rad, want[vmap], atol=2e-5 * np.abs(want).max())
-        ld = np.load(folder / by[name]["ldprt"]["npz"])
+        ld = _bake_arrays(folder / by[name]["ldprt"]["npz"], name)
         want_ld = core("ldprt").exit_radiance(ld["axes"], ld["zh"], L_obj)
         # the glTF's own TANGENT frame rebuilds the axis (at UV seams the exporter's split
         # vertices carry their own tangents: compare away from them, as docs/ldprt.md says)
@@ -173,7 +180,7 @@ def test_compact_mono_layout_for_engines_that_import_few_attributes(cli, core, s
     engines = core("engines")
     side = json.loads((folder / "baked.json").read_text())
     assert side["engine"]["engine"] == engine and side["engine"]["layout"] == "mono"
-    npz = {e["name"]: np.load(folder / e["npz"]) for e in side["objects"]}
+    npz = {e["name"]: _bake_arrays(folder / e["npz"], e["name"]) for e in side["objects"]}
     for node_ in glb.doc["nodes"]:
         if node_.get("name") not in npz:
             continue
