@@ -63,6 +63,19 @@ class Field:
         return self.default if self.ui_default is None else self.ui_default
 
 
+def tracing_fields(chunk_rays: int) -> tuple:
+    """The fields every ray-tracing product shares (threads, rays per chunk of work, ray
+    backend), one definition for all of them; ``chunk_rays`` is the product's default."""
+    return (
+        Field("workers", int, 0, "Workers", "threads (0 = all cores)", minimum=0, ui=False),
+        Field("chunk_rays", int, chunk_rays, "Chunk rays", "rays per chunk of work", minimum=1, ui=False, cli=False),
+        Field("backend", str, "auto", "Ray backend", "ray tracer",
+              choices=(("auto", "Auto", "embreex where installed, else the numpy tracer"),
+                       ("embree", "Embree", "embreex"), ("numpy", "NumPy", "pure-numpy BVH (slow)")),
+              ui=False),
+    )
+
+
 def defaults(fields: Iterable[Field]) -> dict:
     return {f.name: f.default for f in fields}
 

@@ -81,7 +81,7 @@ from .jobs import Pass
 from .log import Log
 from .raytrace import RayEngine
 from .result import ProductResult
-from .settings import Field, check_ranges, defaults
+from .settings import Field, check_ranges, defaults, tracing_fields
 
 KIND = "shadow_field"
 LABEL = "PRT shadow field"
@@ -120,12 +120,7 @@ FIELDS = (
           minimum=2, maximum=128, soft_maximum=64),
     Field("samples", int, 256, "Samples", "rays per direction and shell, over the cap of the bounding sphere",
           minimum=1, maximum=sampling.MAX_SAMPLES, soft_maximum=4096),
-    Field("workers", int, 0, "Workers", "threads (0 = all cores)", minimum=0, ui=False),
-    Field("chunk_rays", int, 1 << 16, "Chunk rays", "rays per chunk of work", minimum=1, ui=False, cli=False),
-    Field("backend", str, "auto", "Ray backend", "ray tracer",
-          choices=(("auto", "Auto", "embreex where installed, else the numpy tracer"),
-                   ("embree", "Embree", "embreex"), ("numpy", "NumPy", "pure-numpy BVH (slow)")),
-          ui=False),
+    *tracing_fields(1 << 16),
 )
 _DEFAULTS = defaults(FIELDS)
 

@@ -51,7 +51,7 @@ from .log import Log
 from .points import SamplePoints, concat_points, vertex_points
 from .result import ProductResult
 from .scene import MeshInput, PreparedScene, prepare as prepare_scene  # MeshInput: part of this module's API
-from .settings import Field, check_ranges, defaults
+from .settings import Field, check_ranges, defaults, tracing_fields
 
 KIND = "sh_transfer"
 LABEL = "PRT transfer"
@@ -92,12 +92,7 @@ FIELDS = (
                    ("stratified", "Stratified", "Jittered strata (random within each cell)")),
           ui=False),
     Field("seed", int, 0, "Seed", "random seed of the sample pattern and per-point twists", minimum=0),
-    Field("workers", int, 0, "Workers", "threads (0 = all cores)", minimum=0, ui=False),
-    Field("chunk_rays", int, 1 << 17, "Chunk rays", "rays per chunk of work", minimum=1, ui=False, cli=False),
-    Field("backend", str, "auto", "Ray backend", "ray tracer",
-          choices=(("auto", "Auto", "embreex where installed, else the numpy tracer"),
-                   ("embree", "Embree", "embreex"), ("numpy", "NumPy", "pure-numpy BVH (slow)")),
-          ui=False),
+    *tracing_fields(1 << 17),
 )
 _DEFAULTS = defaults(FIELDS)
 

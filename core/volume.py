@@ -84,7 +84,7 @@ from .jobs import Pass
 from .log import Log
 from .result import ProductResult
 from .scene import PreparedScene, prepare as prepare_scene
-from .settings import Field, check_ranges, defaults
+from .settings import Field, check_ranges, defaults, tracing_fields
 
 KIND = "volume_sh"
 LABEL = "PRT probe volume"
@@ -137,12 +137,7 @@ FIELDS = (
           choices=(("fibonacci", "Spherical Fibonacci", "Spherical Fibonacci points (lowest quadrature error)"),
                    ("hammersley", "Hammersley", "Hammersley points mapped to the sphere")),
           ui=False),
-    Field("workers", int, 0, "Workers", "threads (0 = all cores)", minimum=0, ui=False),
-    Field("chunk_rays", int, 1 << 16, "Chunk rays", "rays per chunk of work", minimum=1, ui=False, cli=False),
-    Field("backend", str, "auto", "Ray backend", "ray tracer",
-          choices=(("auto", "Auto", "embreex where installed, else the numpy tracer"),
-                   ("embree", "Embree", "embreex"), ("numpy", "NumPy", "pure-numpy BVH (slow)")),
-          ui=False),
+    *tracing_fields(1 << 16),
 )
 _DEFAULTS = defaults(FIELDS)
 
