@@ -389,7 +389,9 @@ class VolumeBake(jobs.ChunkedJob):
         self.weight = 4.0 * np.pi / S
         yo = sh.eval_basis(self.local_dirs, s.order)
         yi = sh.eval_basis(self.local_dirs, s.order_in)
-        self._yo_w = (yo * self.weight).astype(np.float32)  # (S, n_out²)
+        # w Y_a(ω_k) on the exact-product grid (core.fixedsum.exact_products): the hit term's
+        # sum over the rays is the same bits for any chunking and BLAS kernel.
+        self._yo_w = fixedsum.product_table(yo * self.weight)  # (S, n_out²) float64
         # Khatri–Rao table K[k, a·n_in² + b] = w Y_a(ω_k) Y_b(ω_k): escapes @ K is the escape sum.
         # On the exact-sum grid (core.fixedsum): blocked @ K is exact, so a probe's escape term
         # is the same bits for any chunking and BLAS kernel.
@@ -612,7 +614,7 @@ class VolumeBake(jobs.ChunkedJob):
                 slot_m = np.full(Pc * S, H, dtype=np.intp)
                 slot_m[hk[sel]] = sel
                 dense = np.take(Tr, slot_m, axis=1)
-                Hm = (dense.reshape(ns * Pc, S) @ self._yo_w).reshape(ns, 1, Pc, self.no2)
+                Hm = self._ray_sums(dense.reshape(ns * Pc, S)).reshape(ns, 1, Pc, self.no2)
                 out += Hm * colour[None, :, None, None]
             return out.transpose(2, 3, 0, 1)
         slot = np.full(Pc * S, H, dtype=np.intp)
@@ -622,8 +624,16 @@ class VolumeBake(jobs.ChunkedJob):
             face = np.full(Pc * S, self._St.shape[1] - 1, dtype=np.intp)
             face[hk] = pk
             dense = dense[:, None, :] * np.take(self._St, face, axis=1)[None]  # (ns, 3, Pc·S)
-        Hm = (dense.reshape(ns * 3 * Pc, S) @ self._yo_w).reshape(ns, 3, Pc, self.no2)
+        Hm = self._ray_sums(dense.reshape(ns * 3 * Pc, S)).reshape(ns, 3, Pc, self.no2)
         return Hm.transpose(2, 3, 0, 1)
+
+    def _ray_sums(self, dense: np.ndarray) -> np.ndarray:
+        """``Σ_k dense[r, k] · w Y_a(ω_k)``: (R, n_out²) float32 from one row of S ray values
+        per (component, probe). Exact in float64 before the one rounding to float32
+        (:func:`core.fixedsum.exact_products`), so a probe's hit term is the same bits for any
+        chunking, worker count and BLAS kernel (a float32 BLAS product rounds its sums in a
+        kernel- and shape-dependent order)."""
+        return fixedsum.exact_products(dense, self._yo_w).astype(np.float32)
 
     def estimate_bytes(self) -> int:
         """Peak bytes (core/memory.py): the probe matrices (n_out²·n_in²·3 float32 per probe)

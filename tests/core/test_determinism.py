@@ -16,7 +16,7 @@ import sys
 import numpy as np
 import pytest
 
-from core import fixedsum, frames, sh_rotate, transfer
+from core import fixedsum, frames, jobs, sh_rotate, transfer, volume
 from core.transfer import BakeSettings, MeshInput
 from tests.core import meshes
 
@@ -75,6 +75,24 @@ def test_bake_is_bit_identical_for_any_chunking_and_workers(mode, bounces):
             assert np.array_equal(got[k], ref[k]), (workers, chunk, k)
 
 
+_VOLUME = dict(bounds=(-0.8, -0.8, -0.8, 0.8, 0.8, 0.8), resolution=(3, 3, 3), order=3, order_in=4, samples=64,
+               surface_samples=32)
+
+
+@pytest.mark.parametrize("bounces", [1, 2])  # 1: colour-factored hit gathers; 2 (coloured box): unfactored
+def test_volume_with_bounces_is_bit_identical_for_any_chunking_and_workers(bounces):
+    ref = None
+    for workers, chunk in ((1, 1 << 17), (2, 64 * 2), (2, 64 * 5), (1, 64 * 7)):
+        job = volume.VolumeBake(_scene(), volume.VolumeSettings(**_VOLUME, bounces=bounces, workers=workers,
+                                                                chunk_rays=chunk))
+        got = jobs.run(job)["matrix"]
+        if ref is None:
+            ref = got
+            assert job.surface_order == 4 and job.factored == (bounces == 1)
+            assert np.abs(got[..., :, 1:, :]).max() > 1e-3  # the hit term is in the matrices
+        assert np.array_equal(got, ref), (workers, chunk, np.abs(got - ref).max())
+
+
 _CHILD = r"""
 import hashlib, json, sys
 import numpy as np
@@ -89,6 +107,10 @@ for mode, b in (("shadowed", 0), ("interreflected", 1)):
 vs = volume.VolumeSettings(bounds=(-0.8, -0.8, -0.8, 0.8, 0.8, 0.8), resolution=(3, 3, 3), order=3, samples=64,
                            bounces=0, chunk_rays=64 * 5)
 out["volume"] = hashlib.sha256(np.ascontiguousarray(volume.bake(_scene(), vs)["matrix"]).tobytes()).hexdigest()
+from tests.core.test_determinism import _VOLUME
+for b in (1, 2):
+    m = volume.bake(_scene(), volume.VolumeSettings(**_VOLUME, bounces=b, chunk_rays=64 * 5))["matrix"]
+    out[f"volume bounces {{b}}"] = hashlib.sha256(np.ascontiguousarray(m).tobytes()).hexdigest()
 print(json.dumps(out))
 """
 
