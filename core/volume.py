@@ -430,11 +430,11 @@ class VolumeBake(jobs.ChunkedJob):
 
     def chunk_bytes(self) -> int:
         """Working memory of one chunk of probes (core.cluster's estimate): the rays, the dense
-        (surface transfer rows × rays) hit gather and the chunk's matrices."""
+        (surface transfer rows × rays) hit gather (float32 and its float64 copy) and the chunk's matrices."""
         s = self.settings
         rows = 3 * (self.surface_order or 0) ** 2
         probes = max(1, s.chunk_rays // s.samples)
-        return s.chunk_rays * (96 + 8 * rows) + probes * self.no2 * self.ni2 * 3 * 4 * 3
+        return s.chunk_rays * (96 + 16 * rows) + probes * self.no2 * self.ni2 * 3 * 4 * 3
 
     # -- surfaces --------------------------------------------------------------------------
     def _given_transfer(self, given: dict) -> np.ndarray:
@@ -639,14 +639,15 @@ class VolumeBake(jobs.ChunkedJob):
         """Peak bytes (core/memory.py): the probe matrices (n_out²·n_in²·3 float32 per probe)
         twice (the bake's and the dilated result), and per chunk in flight (workers + 1) its
         matrices (×4: the float64 escape sums, the rotations' copies), per ray its origin and
-        direction (24 B), hit record and mask (32 B) and the hit term's dense (n_s²·3 float32). The surfaces' transfer bake checks its own estimate."""
+        direction (24 B), hit record and mask (32 B) and the hit term's dense (n_s²·3 float32,
+        and its float64 copy for the exact sums). The surfaces' transfer bake checks its own estimate."""
         s = self.settings
         P, S = self.grid.count, s.samples
         per_probe = self.no2 * self.ni2 * 3 * 4
         in_flight = (self.workers or jobs.cpu_count()) + 1
         pc = min(P, max(1, s.chunk_rays // S))
         ns2 = s.surface_order ** 2 if s.bounces > 0 else 0
-        return int(2 * P * per_probe + in_flight * (4 * pc * per_probe + pc * S * (56 + ns2 * 3 * 4)))
+        return int(2 * P * per_probe + in_flight * (4 * pc * per_probe + pc * S * (56 + ns2 * 3 * 12)))
 
     def memory_request(self):
         s = self.settings

@@ -1,7 +1,8 @@
 """Same bake everywhere: bit-identical for any chunk size, worker count and BLAS kernel.
 
 What the design guarantees (``docs/conventions.md``, Reproducibility): the Monte-Carlo sums
-are exact (:mod:`core.fixedsum`), the ray directions and the SH rotations are fixed-order
+are exact (:mod:`core.fixedsum`; the probe volume's hit sums over real data too, through
+``exact_products``), the ray directions and the SH rotations are fixed-order
 elementwise sums (no BLAS), the bounce gathers are per-row segmented sums. So results are
 compared with ``array_equal`` here, across chunkings and across OpenBLAS kernels (Haswell's
 FMA kernels, Sandybridge's, Prescott's), each in its own process.
@@ -37,6 +38,35 @@ def test_exact_table_sums_are_exact_in_any_order():
     perm = rng.permutation(300)  # another order of the samples: the same bits
     assert np.array_equal(fixedsum.masked_sums(mask[:, perm], t[perm]), got)
     assert np.array_equal(fixedsum.masked_sums(mask[:3], t), got[:3])  # another row count
+
+
+def test_exact_products_are_exact_per_slice_and_close_to_the_float64_product():
+    rng = np.random.default_rng(2)
+    for S in (1, 7, 1000, 70000):  # one to three slices of the table
+        a, b, n = fixedsum.product_bits(S)
+        assert S * 2.0 ** (a + b) <= 2.0 ** 53 and n * b >= 30
+        w = rng.standard_normal((S, 4)) * np.array([1e-6, 1.0, 1e4, 0.0])
+        t = fixedsum.product_table(w)
+        assert t.shape == (S, 4 * n) and np.array_equal(t.reshape(S, n, 4).sum(axis=1)[:, 3], np.zeros(S))
+        x = (rng.standard_normal((9, S)) * np.exp(rng.uniform(-30, 30, (9, 1)))).astype(np.float32)
+        x[3] = 0.0
+        x[4, :-1] *= 1e-12  # one bright ray: the rest is rounded at 2^-27 of it
+        got = fixedsum.exact_products(x, t)
+        ref = x.astype(np.float64) @ w
+        scale = np.abs(x).max(axis=1, keepdims=True).astype(np.float64) * np.abs(w).max(axis=0) * S
+        assert np.all(np.abs(got - ref) <= 2.0 ** -26 * scale), S
+        assert np.array_equal(got[3], np.zeros(4))
+        perm = rng.permutation(S)  # another order of the samples, other rows around: the same bits
+        assert np.array_equal(fixedsum.exact_products(x[:, perm], t[perm]), got)
+        assert np.array_equal(fixedsum.exact_products(x[5:7], t), got[5:7])
+    r, c = 3, 1  # an exact sum, slice by slice (S = 1000: the products of the first slice)
+    x = rng.standard_normal((4, 1000)).astype(np.float32)
+    a = fixedsum.product_bits(1000)[0]
+    e = np.frexp(np.abs(x[r]).max())[1]
+    xi = np.rint(np.ldexp(x[r].astype(np.float64), a - e))
+    t = fixedsum.product_table(rng.standard_normal((1000, 2)))
+    assert (xi @ t)[c] == float(sum(fractions.Fraction(float(p)) * fractions.Fraction(float(q))
+                                    for p, q in zip(xi, t[:, c])))
 
 
 def test_rotation_and_directions_do_not_depend_on_the_batch():
