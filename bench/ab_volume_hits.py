@@ -43,8 +43,10 @@ def main(argv=None):
     ap.add_argument("--bounces", type=int, default=1)
     ap.add_argument("--workers", type=int, default=0)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--albedo", default="0.7", help="r,g,b or grey (coloured with --bounces 2: unfactored gathers)")
     a = ap.parse_args(argv)
-    meshes, bounds = SCENES[a.scene]()
+    alb = [float(x) for x in a.albedo.split(",")]
+    meshes, bounds = SCENES[a.scene](albedo=alb[0] if len(alb) == 1 else tuple(alb))
 
     # The surfaces' transfer once, shared (the A/B is about the probe passes).
     from core import transfer
@@ -66,7 +68,7 @@ def main(argv=None):
             mats[name] = res["matrix"]
     d = np.abs(mats["new"].astype(np.float64) - mats["old"]).max()
     print(f"scene {a.scene!r}, {a.resolution}^3 probes x {a.samples} rays, order {a.order}->{a.order_in}, "
-          f"bounces {a.bounces}, best of {a.repeat}")
+          f"bounces {a.bounces}, albedo {a.albedo}, best of {a.repeat}")
     for k in ("old", "new"):
         print(f"  {k}: wall {best[k][0]:.3f} s, cpu {best[k][1]:.3f} s")
     print(f"  new/old: wall {best['new'][0] / best['old'][0]:.3f}, cpu {best['new'][1] / best['old'][1]:.3f}; "

@@ -88,25 +88,33 @@ def exact_products(a: np.ndarray, table: np.ndarray) -> np.ndarray:
     ``B`` from :func:`product_table`: the same bits on every CPU and BLAS kernel, for any rows
     around (each row depends on itself only). ``a`` is rounded at ``2^-27`` of its row's
     largest entry (float32 rounds at ``2^-24`` of each entry). One float64 BLAS product (all
-    slices at once) in a per-thread scratch buffer of ``a``'s size (a fresh one costs page
+    slices at once) per block of rows, in a per-thread scratch buffer (a fresh one costs page
     faults on every call)."""
     a = np.asarray(a)
     R, S = a.shape
     abits, _, n = product_bits(S)
     N = table.shape[1] // n
-    top = np.maximum(a.max(axis=1), -a.min(axis=1)).astype(np.float64) if R and S else np.zeros(R)
-    e = np.frexp(top)[1][:, None]  # |a[r]| < 2^e[r] (e = 0 for a zero row)
-    x = _scratch(R * S)[: R * S].reshape(R, S)
-    np.multiply(a, np.ldexp(1.0, abits - e), out=x)  # exact power-of-two scaling: |x| < 2^a
-    np.rint(x, out=x)
-    parts = x @ table  # (R, n·N): each slice's sums exact (integers × its grid, below 2^53 steps)
-    out = parts[:, :N].copy()
-    for j in range(1, n):  # fixed order: slice 1, 2, …
-        out += parts[:, j * N: (j + 1) * N]
-    out *= np.ldexp(1.0, e - abits)  # exact power-of-two scaling back
+    out = np.empty((R, N))
+    rows = max(1, _BLOCK // max(S, 1))  # blocks of rows: the scratch stays in cache
+    x_all = _scratch(min(R, rows) * S)
+    for r0 in range(0, R, rows):
+        blk = a[r0: r0 + rows]
+        m = len(blk)
+        top = np.maximum(blk.max(axis=1), -blk.min(axis=1)).astype(np.float64) if S else np.zeros(m)
+        e = np.frexp(top)[1][:, None]  # |a[r]| < 2^e[r] (e = 0 for a zero row)
+        x = x_all[: m * S].reshape(m, S)
+        np.multiply(blk, np.ldexp(1.0, abits - e), out=x)  # exact power-of-two scaling: |x| < 2^a
+        np.rint(x, out=x)
+        parts = x @ table  # (m, n·N): each slice's sums exact (integers × its grid, below 2^53 steps)
+        o = out[r0: r0 + m]
+        o[...] = parts[:, :N]
+        for j in range(1, n):  # fixed order: slice 1, 2, …
+            o += parts[:, j * N: (j + 1) * N]
+        o *= np.ldexp(1.0, e - abits)  # exact power-of-two scaling back
     return out
 
 
+_BLOCK = 1 << 17  # float64 entries of a block of rows (1 MiB)
 _SCRATCH = threading.local()
 
 
