@@ -5,8 +5,9 @@ process on the same scene and settings.
     .venv/bin/python bench/ab_volume_hits.py [--scene "room, window"] [--resolution 8]
                                              [--samples 1024] [--bounces 1] [--repeat 3]
 
-Reports the best wall time and CPU seconds of each variant (whole bake, and the probe
-passes alone) and the new/old ratios; also the largest difference of the matrices.
+Reports the best wall time and CPU seconds of each variant (the probe passes, with the
+surfaces' transfer given; ``--with-surfaces``: the whole bake) and the new/old ratios; also
+the largest difference of the matrices.
 """
 from __future__ import annotations
 
@@ -43,6 +44,7 @@ def main(argv=None):
     ap.add_argument("--bounces", type=int, default=1)
     ap.add_argument("--workers", type=int, default=0)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--with-surfaces", action="store_true", help="time the surfaces' bake too (the whole bake)")
     ap.add_argument("--albedo", default="0.7", help="r,g,b or grey (coloured with --bounces 2: unfactored gathers)")
     a = ap.parse_args(argv)
     alb = [float(x) for x in a.albedo.split(",")]
@@ -62,7 +64,7 @@ def main(argv=None):
         for name, cls in (("old", BlasHits), ("new", volume.VolumeBake)) if r % 2 else \
                 (("new", volume.VolumeBake), ("old", BlasHits)):
             w0, c0 = time.perf_counter(), time.process_time()
-            res = jobs.run(cls(meshes, volume.VolumeSettings(**s), surface_transfer=st))
+            res = jobs.run(cls(meshes, volume.VolumeSettings(**s), surface_transfer=None if a.with_surfaces else st))
             w, c = time.perf_counter() - w0, time.process_time() - c0
             best[name] = [min(best[name][0], w), min(best[name][1], c)]
             mats[name] = res["matrix"]
