@@ -384,7 +384,9 @@ class VolumeBake(jobs.ChunkedJob):
         self.weight = 4.0 * np.pi / S
         yo = sh.eval_basis(self.local_dirs, s.order)
         yi = sh.eval_basis(self.local_dirs, s.order_in)
-        self._yo_w = (yo * self.weight).astype(np.float32)  # (S, n_out²)
+        # w Y_a(ω_k) on the exact-product grid (core.fixedsum.exact_products): the hit term's
+        # sum over the rays is the same bits for any chunking and BLAS kernel.
+        self._yo_w = fixedsum.product_table(yo * self.weight)  # (S, n_out²) float64
         # Khatri–Rao table K[k, a·n_in² + b] = w Y_a(ω_k) Y_b(ω_k): escapes @ K is the escape sum.
         # On the exact-sum grid (core.fixedsum): blocked @ K is exact, so a probe's escape term
         # is the same bits for any chunking and BLAS kernel.
@@ -423,11 +425,11 @@ class VolumeBake(jobs.ChunkedJob):
 
     def chunk_bytes(self) -> int:
         """Working memory of one chunk of probes (core.cluster's estimate): the rays, the dense
-        (surface transfer rows × rays) hit gather and the chunk's matrices."""
+        (surface transfer rows × rays) hit gather (float32 and its float64 copy) and the chunk's matrices."""
         s = self.settings
         rows = 3 * (self.surface_order or 0) ** 2
         probes = max(1, s.chunk_rays // s.samples)
-        return s.chunk_rays * (96 + 8 * rows) + probes * self.no2 * self.ni2 * 3 * 4 * 3
+        return s.chunk_rays * (96 + 16 * rows) + probes * self.no2 * self.ni2 * 3 * 4 * 3
 
     # -- surfaces --------------------------------------------------------------------------
     def _given_transfer(self, given: dict) -> np.ndarray:
@@ -607,7 +609,7 @@ class VolumeBake(jobs.ChunkedJob):
                 slot_m = np.full(Pc * S, H, dtype=np.intp)
                 slot_m[hk[sel]] = sel
                 dense = np.take(Tr, slot_m, axis=1)
-                Hm = (dense.reshape(ns * Pc, S) @ self._yo_w).reshape(ns, 1, Pc, self.no2)
+                Hm = self._ray_sums(dense.reshape(ns * Pc, S)).reshape(ns, 1, Pc, self.no2)
                 out += Hm * colour[None, :, None, None]
             return out.transpose(2, 3, 0, 1)
         slot = np.full(Pc * S, H, dtype=np.intp)
@@ -617,21 +619,30 @@ class VolumeBake(jobs.ChunkedJob):
             face = np.full(Pc * S, self._St.shape[1] - 1, dtype=np.intp)
             face[hk] = pk
             dense = dense[:, None, :] * np.take(self._St, face, axis=1)[None]  # (ns, 3, Pc·S)
-        Hm = (dense.reshape(ns * 3 * Pc, S) @ self._yo_w).reshape(ns, 3, Pc, self.no2)
+        Hm = self._ray_sums(dense.reshape(ns * 3 * Pc, S)).reshape(ns, 3, Pc, self.no2)
         return Hm.transpose(2, 3, 0, 1)
+
+    def _ray_sums(self, dense: np.ndarray) -> np.ndarray:
+        """``Σ_k dense[r, k] · w Y_a(ω_k)``: (R, n_out²) float32 from one row of S ray values
+        per (component, probe). Exact in float64 before the one rounding to float32
+        (:func:`core.fixedsum.exact_products`), so a probe's hit term is the same bits for any
+        chunking, worker count and BLAS kernel (a float32 BLAS product rounds its sums in a
+        kernel- and shape-dependent order)."""
+        return fixedsum.exact_products(dense, self._yo_w).astype(np.float32)
 
     def estimate_bytes(self) -> int:
         """Peak bytes (core/memory.py): the probe matrices (n_out²·n_in²·3 float32 per probe)
         twice (the bake's and the dilated result), and per chunk in flight (workers + 1) its
         matrices (×4: the float64 escape sums, the rotations' copies), per ray its origin and
-        direction (24 B), hit record and mask (32 B) and the hit term's dense (n_s²·3 float32). The surfaces' transfer bake checks its own estimate."""
+        direction (24 B), hit record and mask (32 B) and the hit term's dense (n_s²·3 float32,
+        and its float64 copy for the exact sums). The surfaces' transfer bake checks its own estimate."""
         s = self.settings
         P, S = self.grid.count, s.samples
         per_probe = self.no2 * self.ni2 * 3 * 4
         in_flight = (self.workers or jobs.cpu_count()) + 1
         pc = min(P, max(1, s.chunk_rays // S))
         ns2 = s.surface_order ** 2 if s.bounces > 0 else 0
-        return int(2 * P * per_probe + in_flight * (4 * pc * per_probe + pc * S * (56 + ns2 * 3 * 4)))
+        return int(2 * P * per_probe + in_flight * (4 * pc * per_probe + pc * S * (56 + ns2 * 3 * 12)))
 
     def memory_request(self):
         s = self.settings
