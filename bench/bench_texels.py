@@ -33,7 +33,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import scenes  # noqa: E402  (bench/scenes.py)
-from core import jobs, texel, texels, transfer  # noqa: E402
+from core import jobs, texel, transfer, uv_raster  # noqa: E402
 from core.scene import MeshInput  # noqa: E402
 
 from tests.testdata import data_path  # noqa: E402
@@ -87,15 +87,15 @@ def main():
               "cpus": os.cpu_count(), "ldprt": a.ldprt, "vertices": len(v), "triangles": len(f),
               "load_average_before": os.getloadavg()}
     t = time.perf_counter()
-    r = texels.rasterize(uv, R)
+    r = uv_raster.rasterize(uv, R)
     report["rasterise_s"] = time.perf_counter() - t
-    assert a.scene != "terrain" or (r.coverage == texels.INSIDE).all()
+    assert a.scene != "terrain" or (r.coverage == uv_raster.INSIDE).all()
     if a.atlas:
         from core import texel_cli
 
         (_, _, sf, suv), = texel_cli.load_uv_meshes(str(data_path("spot.obj")))
         t = time.perf_counter()
-        rs = texels.rasterize(suv, R)
+        rs = uv_raster.rasterize(suv, R)
         report["atlas_rasterise_s"] = time.perf_counter() - t
         report["atlas_texels"] = int((rs.coverage != 0).sum())
     mesh = MeshInput(a.scene, v, f, albedo=0.8)

@@ -2,7 +2,7 @@
 
 A product integrates over "points with normals", not over vertices: vertices of the scene's
 meshes (:func:`vertex_points`) or texels of a UV layout (:func:`make_points` with domain
-``"texel"``, from ``core.texels``); a volume's grid points have no normals and stay in
+``"texel"``, from ``core.uv_raster``); a volume's grid points have no normals and stay in
 ``core.volume.Grid``.
 Every estimator reads only these arrays (``P`` points)::
 

@@ -1,6 +1,6 @@
 """Texel-space SH transfer (and LDPRT maps) baked into images over a UV layout.
 
-A texel is a point with a normal: the texels of a target mesh's UV layout (:mod:`core.texels`)
+A texel is a point with a normal: the texels of a target mesh's UV layout (:mod:`core.uv_raster`)
 are baked by :class:`core.transfer.TransferBake` as ``extra_points``, so they get exactly the
 vertices' estimator, shadows, blockers and joint scenes. Their bounces gather from the
 **per-vertex** transfer of the surfaces their rays hit (interpolated over the hit triangle):
@@ -29,7 +29,7 @@ Product contract (registry kind ``sh_transfer_texel``, domain ``texel``; see :mo
     Arrays per target (a target mesh's name), images ``(H, W, ...)`` with row 0 = top (v = 1):
     ``transfer`` (H, W, n², 3) float32, world frame of the bake (object space once stored;
     :func:`to_object_space` rotates it like vertex transfer); ``coverage`` (H, W) uint8, the
-    texel classes of :data:`core.texels.COVERAGE_CODES` (0 empty, 1 sampled, 2 conservative
+    texel classes of :data:`core.uv_raster.COVERAGE_CODES` (0 empty, 1 sampled, 2 conservative
     edge texel, 3 margin copy). LDPRT maps only: ``axes`` (H, W, K, 3) float32 unit lobe axes
     in the world frame (turned by ``Rᵀ`` into object space), ``axes_tangent`` (H, W, K, 3)
     float32 the same axes in the target's tangent space (x along T, y along B = +v, z along N:
@@ -53,7 +53,7 @@ import time
 
 import numpy as np
 
-from . import jobs, ldprt, meshprep, sh, texels, transfer
+from . import jobs, ldprt, meshprep, sh, transfer, uv_raster
 from .jobs import Pass
 from .log import Log
 from .points import make_points
@@ -81,14 +81,14 @@ METADATA_KEYS = ("transfer", "order", "coefficients", "resolution", "supersample
 
 FIELDS = (
     Field("resolution", int, 1024, "Resolution", "image width in texels (and height unless --height is given)",
-          minimum=1, maximum=texels.MAX_RESOLUTION, soft_maximum=4096),
+          minimum=1, maximum=uv_raster.MAX_RESOLUTION, soft_maximum=4096),
     Field("height", int, 0, "Height", "image height in texels (0 = the same as the resolution)",
-          minimum=0, maximum=texels.MAX_RESOLUTION, soft_maximum=4096),
+          minimum=0, maximum=uv_raster.MAX_RESOLUTION, soft_maximum=4096),
     Field("margin", int, 16, "Margin", "texels around each UV chart filled from the nearest baked texel "
           "(Blender's Extend margin), so mip-mapped lookups do not bleed black", minimum=0, maximum=256,
           soft_maximum=64),
     Field("supersample", int, 1, "Samples per texel", "an s x s grid of sample positions per texel, averaged",
-          minimum=1, maximum=texels.MAX_SUPERSAMPLE),
+          minimum=1, maximum=uv_raster.MAX_SUPERSAMPLE),
     Field("conservative", bool, True, "Conservative", "also bake texels that only touch a UV triangle "
           "(thin triangles, chart borders), at the triangle's nearest point"),
     Field("overlap", str, "error", "Overlapping UVs", "what to do with texels covered by more than one triangle",
@@ -144,7 +144,7 @@ class TexelSettings:
         return self.resolution, self.height or self.resolution
 
     def validate(self) -> "TexelSettings":
-        """Field checks plus: the image size within :data:`core.texels.MAX_SAMPLE_POSITIONS`
+        """Field checks plus: the image size within :data:`core.uv_raster.MAX_SAMPLE_POSITIONS`
         (with supersampling), a cage (when given) finite and > 0."""
         if isinstance(self.conservative, (bool, np.bool_)):
             self.conservative = bool(self.conservative)
@@ -152,7 +152,7 @@ class TexelSettings:
             raise ValueError(f"conservative must be True or False, got {self.conservative!r}")
         check_ranges(self, FIELDS)
         W, H = self.size
-        texels.check_resolution(W, H, self.supersample)
+        uv_raster.check_resolution(W, H, self.supersample)
         if self.cage is not None:
             check_cage(self.cage)
         return self
@@ -180,7 +180,7 @@ class TexelTarget:
         (per vertex) or area-weighted vertex normals.
     tangents : (F, 3, 4) per-corner tangents (xyz unit, w = ±1 bitangent sign, in the bake's
         world frame: Blender's MikkTSpace tangents turned by the object's matrix, w multiplied by
-        the sign of its determinant), or None for :func:`core.texels.corner_tangents`.
+        the sign of its determinant), or None for :func:`core.uv_raster.corner_tangents`.
     high : names of scene meshes to bake from ("Selected to Active"); empty for a bake onto the
         mesh itself. cage : search distance for ``high`` (default: :attr:`TexelSettings.cage`).
     """
@@ -358,9 +358,9 @@ class TexelBake(jobs.ChunkedJob):
         tx = self.texel
         W, H = tx.size
         p_low, f_low = meshprep.validate(t.name, t.mesh.positions, t.mesh.faces)
-        uv = texels.corner_uvs(t.name, t.uv, f_low)
-        cn = texels.corner_normals(p_low, f_low, t.normals if t.normals is not None else t.mesh.normals)
-        raster = texels.rasterize(uv, W, H, tx.supersample, tx.conservative)
+        uv = uv_raster.corner_uvs(t.name, t.uv, f_low)
+        cn = uv_raster.corner_normals(p_low, f_low, t.normals if t.normals is not None else t.mesh.normals)
+        raster = uv_raster.rasterize(uv, W, H, tx.supersample, tx.conservative)
         if raster.faces_outside:
             self.log.warning(f"mesh {t.name!r}: {raster.faces_outside} UV triangles lie outside the [0, 1] tile and "
                              "bake nothing (texel bakes are single-tile, UDIM-free)")
@@ -384,10 +384,10 @@ class TexelBake(jobs.ChunkedJob):
                     raise ValueError(f"mesh {t.name!r}: tangents must be finite (F, 3, 4) = ({len(f_low)}, 3, 4), "
                                      f"got {tan.shape}")
             else:
-                tan = texels.corner_tangents(p_low, f_low, uv, cn)
-            frames = texels.tangent_frames(tan, cn, raster.face, raster.bary)
-        eps_v = texels.vertex_ray_offsets(p_low, f_low, diag)
-        pos, nrm, eps = texels.surface_points(p_low, f_low, raster.face, raster.bary, cn, eps_v)
+                tan = uv_raster.corner_tangents(p_low, f_low, uv, cn)
+            frames = uv_raster.tangent_frames(tan, cn, raster.face, raster.bary)
+        eps_v = uv_raster.vertex_ray_offsets(p_low, f_low, diag)
+        pos, nrm, eps = uv_raster.surface_points(p_low, f_low, raster.face, raster.bary, cn, eps_v)
         stats = {"high": list(t.high), "cage": None, "high_misses": 0}
         if t.high:
             cage = check_cage(t.cage if t.cage is not None else tx.cage)
@@ -410,10 +410,10 @@ class TexelBake(jobs.ChunkedJob):
             keep = np.ones(len(raster.texel), bool)
             m = by_name[t.name]
             alb_v = albedo_array(t.name, m.albedo, len(p_low), Log())
-            alb = texels.interpolate(alb_v[f_low], raster.face, raster.bary).astype(np.float32)
+            alb = uv_raster.interpolate(alb_v[f_low], raster.face, raster.bary).astype(np.float32)
         cov = raster.coverage.reshape(-1)
-        stats.update({"texels_sampled": int((cov == texels.INSIDE).sum()),
-                      "texels_conservative": int((cov == texels.CONSERVATIVE).sum()),
+        stats.update({"texels_sampled": int((cov == uv_raster.INSIDE).sum()),
+                      "texels_conservative": int((cov == uv_raster.CONSERVATIVE).sum()),
                       "samples": int(len(raster.texel)), "overlap_texels": int(raster.overlap_texels),
                       "faces_outside": int(raster.faces_outside)})
         pts = make_points("texel", pos, nrm, alb, eps, self.settings.seed, stream=stream)
@@ -431,7 +431,7 @@ class TexelBake(jobs.ChunkedJob):
         N = np.concatenate([meshprep.vertex_normals(p, f) if by_name[h].normals is None
                             else meshprep.normalize_or_zero(np.asarray(by_name[h].normals, dtype=np.float64))
                             for h, p, f, _ in parts])
-        eps_v = np.concatenate([texels.vertex_ray_offsets(p, f, diag) for _, p, f, _ in parts])
+        eps_v = np.concatenate([uv_raster.vertex_ray_offsets(p, f, diag) for _, p, f, _ in parts])
         alb_v = np.concatenate([albedo_array(h, by_name[h].albedo, len(p), Log()) for h, p, _, _ in parts])
         engine = RayEngine(P, Fh, backend=self.settings.backend)
         n = len(pos)
@@ -439,7 +439,7 @@ class TexelBake(jobs.ChunkedJob):
         d = np.where(ok[:, None], nrm, [0.0, 0.0, 1.0])
         # Rays start a little behind the surface point on each side so that a high-poly surface
         # through the point itself is hit at t > 0 by both backends.
-        back = texels.tolerances.RAY_OFFSET_SCENE * diag
+        back = uv_raster.tolerances.RAY_OFFSET_SCENE * diag
         org = np.concatenate([pos - back * d, pos + back * d])
         dirs = np.concatenate([d, -d])
         hits = engine.intersect(org, dirs, tfar=cage + back)
@@ -453,8 +453,8 @@ class TexelBake(jobs.ChunkedJob):
         v = hits.v[rows].astype(np.float64)
         bary = np.stack([1.0 - u - v, u, v], axis=1)
         prim = np.where(hit, prim, 0)
-        hp, hn, he = texels.surface_points(P, Fh, prim, bary, N[Fh], eps_v)
-        ha = texels.interpolate(alb_v[Fh], prim, bary).astype(np.float32)
+        hp, hn, he = uv_raster.surface_points(P, Fh, prim, bary, N[Fh], eps_v)
+        ha = uv_raster.interpolate(alb_v[Fh], prim, bary).astype(np.float32)
         return hp, hn, he, ha, hit
 
     # -- the job ---------------------------------------------------------------------------
@@ -535,19 +535,19 @@ class TexelBake(jobs.ChunkedJob):
             d = per[name]
             prep = next(p for p in self.prepared if p.target.name == name)
             cov = prep.raster.coverage.copy()
-            src = texels.margin_sources(cov != texels.EMPTY, self.texel.margin)
-            filled = (src.reshape(-1) >= 0) & (cov.reshape(-1) == texels.EMPTY)
-            cov.reshape(-1)[filled] = texels.MARGIN
-            out = {"transfer": texels.apply_sources(d["transfer"].reshape(H, W, n2, 3), src).astype(np.float32, copy=False),
+            src = uv_raster.margin_sources(cov != uv_raster.EMPTY, self.texel.margin)
+            filled = (src.reshape(-1) >= 0) & (cov.reshape(-1) == uv_raster.EMPTY)
+            cov.reshape(-1)[filled] = uv_raster.MARGIN
+            out = {"transfer": uv_raster.apply_sources(d["transfer"].reshape(H, W, n2, 3), src).astype(np.float32, copy=False),
                    "coverage": cov}
             d["transfer"] = None
             if K:
                 frames = d["frames"][d["sampled"]]
-                tan = texels.tangent_space(d["axes"].astype(np.float64), frames).astype(np.float32)
+                tan = uv_raster.tangent_space(d["axes"].astype(np.float64), frames).astype(np.float32)
                 for key, arr in (("axes", d["axes"]), ("axes_tangent", tan), ("zh", d["zh"]), ("error", d["error"])):
                     full = np.zeros((H * W,) + arr.shape[1:], np.float32)
                     full[d["sampled"]] = arr
-                    out[key] = texels.apply_sources(full.reshape((H, W) + arr.shape[1:]), src)
+                    out[key] = uv_raster.apply_sources(full.reshape((H, W) + arr.shape[1:]), src)
             return out
 
         def store(name, out):
@@ -571,9 +571,9 @@ class TexelBake(jobs.ChunkedJob):
             name = prep.target.name
             cov = self._out[name]["coverage"]
             st = dict(prep.stats)
-            st["texels_margin"] = int((cov == texels.MARGIN).sum())
+            st["texels_margin"] = int((cov == uv_raster.MARGIN).sum())
             if tx.ldprt:
-                e = self._out[name]["error"][(cov == texels.INSIDE) | (cov == texels.CONSERVATIVE)]
+                e = self._out[name]["error"][(cov == uv_raster.INSIDE) | (cov == uv_raster.CONSERVATIVE)]
                 st["ldprt_error"] = ldprt.summary(e)
             targets[name] = st
         ld = None
@@ -592,7 +592,7 @@ class TexelBake(jobs.ChunkedJob):
             "order": s.order, "coefficients": s.order * s.order, "resolution": [W, H],
             "supersample": tx.supersample, "conservative": tx.conservative, "margin": tx.margin,
             "overlap": tx.overlap, "image_convention": IMAGE_CONVENTION,
-            "coverage_codes": {str(k): v for k, v in texels.COVERAGE_CODES.items()},
+            "coverage_codes": {str(k): v for k, v in uv_raster.COVERAGE_CODES.items()},
             "targets": targets, "high_to_low": HIGH_TO_LOW, "tangent_space": TANGENT_SPACE if tx.ldprt else None,
             "ldprt": ld, "source": source,
             "timings": {k: round(v, 4) for k, v in {**self.inner.timings, **self.timings}.items()
@@ -620,14 +620,14 @@ class _Buffer:
         return list(self._records)
 
 
-def _subset(raster: texels.Raster, keep: np.ndarray) -> texels.Raster:
+def _subset(raster: uv_raster.Raster, keep: np.ndarray) -> uv_raster.Raster:
     """The raster's samples ``keep`` (N,) bool; weights renormalised per texel, texels without a
     kept sample back to EMPTY."""
     texel = raster.texel[keep]
     cov = raster.coverage.copy().reshape(-1)
     had = np.unique(raster.texel)
     has = np.unique(texel)
-    cov[np.setdiff1d(had, has)] = texels.EMPTY
+    cov[np.setdiff1d(had, has)] = uv_raster.EMPTY
     if len(texel):
         starts = np.flatnonzero(np.r_[True, texel[1:] != texel[:-1]])
         counts = np.diff(np.r_[starts, len(texel)])

@@ -35,7 +35,7 @@ import re
 
 import numpy as np
 
-from . import fileio, imageio, sh, texels
+from . import fileio, imageio, sh, uv_raster
 
 FORMAT = "prt_baker.texel_images"
 VERSION = 1
@@ -114,7 +114,7 @@ def write_images(folder, name: str, arrays: dict, metadata: dict, packing: str =
         files["axes_tangent"], files["zh"] = [], []
         empty = ~at.any(axis=3)
         at = np.where(empty[..., None], [0.0, 0.0, 1.0], at)
-        rgb = texels.encode_normal_rgb(at)
+        rgb = uv_raster.encode_normal_rgb(at)
         for k in range(lobes):
             fname = f"{st}.axis{k}.exr"
             planes[fname] = {ch: rgb[:, :, k, c] for c, ch in enumerate("RGB")}
@@ -136,7 +136,7 @@ def write_images(folder, name: str, arrays: dict, metadata: dict, packing: str =
         "image_convention": metadata.get("image_convention"), "convention": sh.convention(),
         "shading": "exit radiance[c] = sum_k light[k, c] * transfer[k, c] (light: radiance SH, same frame); "
                    "LDPRT: sum_lobes sum_l zh[l, c] * c_l * sum_m light[l, m, c] * Y_lm(axis)",
-        "coverage_codes": {str(k): v for k, v in texels.COVERAGE_CODES.items()},
+        "coverage_codes": {str(k): v for k, v in uv_raster.COVERAGE_CODES.items()},
         "samplers": sampler_count(order, packing, lobes),
         "files": files,
         "metadata": metadata,
@@ -188,6 +188,6 @@ def read_images(sidecar_path) -> tuple[dict, dict]:
             load(e)
     out["coverage"] = np.rint(out["coverage"]).astype(np.uint8)
     if "axes_tangent" in out:
-        out["axes_tangent"] = texels.meshprep.normalize_or_zero(
-            texels.decode_normal_rgb(out["axes_tangent"]).reshape(-1, 3)).reshape(shapes["axes_tangent"]).astype(np.float32)
+        out["axes_tangent"] = uv_raster.meshprep.normalize_or_zero(
+            uv_raster.decode_normal_rgb(out["axes_tangent"]).reshape(-1, 3)).reshape(shapes["axes_tangent"]).astype(np.float32)
     return out, side

@@ -78,9 +78,9 @@ class PRT_OT_bake_texels(modal.BakeModalMixin, bpy.types.Operator):
         return names or None
 
     def make_runner(self, context):
-        if self.resolution > core_texel.texels.MAX_RESOLUTION:
+        if self.resolution > core_texel.uv_raster.MAX_RESOLUTION:
             raise ValueError(f"resolution {self.resolution} is over the limit of "
-                             f"{core_texel.texels.MAX_RESOLUTION} texels per side")
+                             f"{core_texel.uv_raster.MAX_RESOLUTION} texels per side")
         texel = {"resolution": self.resolution, "margin": self.margin, "supersample": self.supersample,
                  "ldprt": self.ldprt_lobes, "overlap": self.overlap.lower()}
         receivers, high, cage = self._receivers(), (), None

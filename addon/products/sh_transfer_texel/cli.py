@@ -10,7 +10,7 @@ usage errors, exit code 2); a missing UV map is found once it is open (exit code
 from __future__ import annotations
 
 from ....core import settings as core_settings
-from ....core import texel, texels
+from ....core import texel, uv_raster
 from . import runner as texel_runner
 
 TARGET = "image"          # --target image: the surface bake goes into images (addon/cli.py)
@@ -33,9 +33,9 @@ def add_arguments(p):
     core_settings.add_arguments(g, [_field(n) for n in OPTIONS], keep_defaults=False)
     for action in g._group_actions:
         if action.dest == "resolution":
-            action.help = f"image width and height in texels, 1..{texels.MAX_RESOLUTION} (default {_RESOLUTION.default})"
+            action.help = f"image width and height in texels, 1..{uv_raster.MAX_RESOLUTION} (default {_RESOLUTION.default})"
         elif action.dest == "supersample":
-            action.help = f"{_field('supersample').description}, 1..{texels.MAX_SUPERSAMPLE} (default 1)"
+            action.help = f"{_field('supersample').description}, 1..{uv_raster.MAX_SUPERSAMPLE} (default 1)"
     g.add_argument("--selected-to-active", metavar="HIGH[,HIGH2]", default=None,
                    help="bake these high-poly objects onto the one --objects low-poly (it leaves the scene)")
     g.add_argument("--texel-storage", choices=("packed", "file"), default="packed",

@@ -1,4 +1,5 @@
-"""Texels of a UV layout as sample points: rasteriser, surface points, margins, tangent frames.
+"""UV rasterisation: the texels of a UV layout as sample points — rasteriser, surface points,
+margins, tangent frames.
 
 Everything here is geometry; the bake product built on it is :mod:`core.texel`. Vectorised
 numpy throughout (no per-texel and no per-triangle Python loop: triangles are rasterised in
