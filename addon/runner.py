@@ -27,24 +27,32 @@ from ..core import frames
 from ..core import scene as core_scene
 from ..core.jobs import Progress
 from ..core.log import Log
+from ..core.settings import validated
 from . import extract, settings_props
 from .modal import StepsRunner
 from .storage import metadata
 
 
-def settings_from_scene(scene, product, **overrides) -> dict:
-    """Bake settings (core spelling) from ``scene.prt``, with keyword overrides (None = keep).
-
-    The scene's Bounces field only applies in Interreflected mode (the panel greys it out
-    otherwise), so it is passed only then; the product's ``validate()`` derives the rest (the
-    one mode ↔ bounces rule). Values that do not validate are returned as given, for
-    :class:`BakeRunner` to report.
-    """
+def scene_values(scene, product, **overrides) -> dict:
+    """The settings ``scene.prt`` holds (core spelling), with keyword overrides (None = keep),
+    not validated: the scene's Bounces field only applies in Interreflected mode (the panel
+    greys it out otherwise), so it is passed only then."""
     s = settings_props.values(scene.prt, product.fields)
     given = {k: v for k, v in overrides.items() if v is not None}
     if given.get("mode", s["mode"]) != "interreflected":
         s.pop("bounces", None)
     s.update(given)
+    return s
+
+
+def settings_from_scene(scene, product, **overrides) -> dict:
+    """Bake settings (core spelling) from ``scene.prt``, with keyword overrides (None = keep),
+    normalised (:func:`scene_values`, then the product's ``validate()`` derives the rest: the
+    one mode ↔ bounces rule) for what shows them (the command line's summary, the panels).
+    Values that do not validate are returned as given, for :class:`BakeRunner` to report. A
+    bake does not need this: :class:`BakeRunner` validates :func:`scene_values` itself, once.
+    """
+    s = scene_values(scene, product, **overrides)
     try:
         valid = product.settings_type(**s).validate()
     except (TypeError, ValueError):
@@ -154,10 +162,10 @@ class BakeRunner(StepsRunner):
     def __init__(self, context, product, receivers=None, settings: dict | None = None, log=None):
         self._begin(context, log, product.kind, product.writer)
         self.product = product
-        given = dict(settings) if settings is not None else settings_from_scene(self.scene, product)
-        # cheap checks (the one validate()) before the (possibly slow) extraction
+        given = dict(settings) if settings is not None else scene_values(self.scene, product)
+        # cheap checks (the one validate() of this bake) before the (possibly slow) extraction
         self._checked(given, product.fields,
-                      lambda s: product.settings_type(**{"workers": _workers(), **s}).validate())
+                      lambda s: validated(product.settings_type(**{"workers": _workers(), **s})))
         # Only the cheap checks run here (roles, named receivers: ValueError as before). Reading
         # the meshes and building the BVH (seconds in big scenes) are the generator's first
         # steps, so both drivers show progress and can cancel from the first moment.
@@ -182,7 +190,11 @@ class BakeRunner(StepsRunner):
 
     def _checked(self, given: dict, fields, validate):
         """``given`` settings checked against the table ``fields`` (unknown names) and by
-        ``validate(given) -> core settings``: sets :attr:`core_settings` and :attr:`settings`."""
+        ``validate(given) -> core settings``: sets :attr:`core_settings` and :attr:`settings`.
+
+        This is the bake's one validation (``validate`` builds the core settings and passes them
+        through :func:`core.settings.validated`): the validated :attr:`core_settings` go down to
+        the core job as they are, whose constructor does not check them again."""
         names = {f.name for f in fields}
         unknown = sorted(set(given) - names)
         if unknown:
@@ -296,7 +308,7 @@ def settings_problem(scene, product) -> str:
     """What the product's ``validate()`` says about the scene's settings ('' when they are
     fine); the panels show it under the fields."""
     try:
-        product.settings_type(**settings_from_scene(scene, product)).validate()
+        product.settings_type(**scene_values(scene, product)).validate()
     except (TypeError, ValueError) as ex:
         return str(ex)
     return ""

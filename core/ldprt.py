@@ -59,7 +59,7 @@ from . import jobs, ldprt_coherent, sh
 from .zh_lobes import (_CHUNK, ENERGY_PENALTY, SINGLE_LOBE_ITERATIONS, Stopped, _basis,  # noqa: F401
                        _refine, _solve, _sq_error, to_sh, zh_scales)
 from .result import ProductResult
-from .settings import Field, check_ranges
+from .settings import Field, check_ranges, validated
 from .version import VERSION
 
 KIND = "ldprt"
@@ -423,7 +423,7 @@ class FitJob(jobs.ChunkedJob):
     def __init__(self, transfers: dict, settings: Settings, normals: dict | None = None, source: dict | None = None,
                  faces: dict | None = None):
         super().__init__()
-        self.settings = settings.validate()
+        self.settings = validated(settings)
         self.workers = self.settings.workers
         if not transfers:
             raise ValueError("nothing to fit: no transfer given")

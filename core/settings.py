@@ -9,15 +9,21 @@ A product module lists its settings as a tuple of :class:`Field`. From that one 
 - ``addon/settings_props.py`` builds ``bpy.props`` annotations (enum identifiers are the core
   values upper-cased; ``ui_default`` where the UI's default differs);
 - :func:`add_arguments` adds ``--name`` options to an ``argparse`` parser for ``core.cli`` and
-  the headless Blender CLI; :func:`from_namespace` collects the given ones back.
+  the headless Blender CLI; :func:`from_namespace` collects the given ones back;
+- :func:`validated` runs a settings object's ``validate()`` once on the way down: where the
+  settings are built (the add-on's runner, a command line) and again in each job constructor,
+  which then takes an object validated since its last change as it is.
 
 Kept bpy-free so the table is tested without Blender.
 """
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 from typing import Any, Iterable
+
+import numpy as np
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,3 +127,43 @@ def from_namespace(ns: argparse.Namespace, fields: Iterable[Field]) -> dict:
     """``{name: value}`` of the CLI fields that were given (not None)."""
     return {f.name: getattr(ns, f.name) for f in fields
             if f.cli and getattr(ns, f.name, None) is not None}
+
+
+# ---------------------------------------------------------------- validate once
+_VALIDATED = "_validated_as"   # the attribute validated() leaves: the field values it checked
+
+
+def _values(obj) -> dict:
+    return {k: v for k, v in vars(obj).items() if k != _VALIDATED}
+
+
+def _same(a: dict, b: dict) -> bool:
+    if a.keys() != b.keys():
+        return False
+    for k, x in a.items():
+        y = b[k]
+        try:
+            if type(x) is not type(y) or not bool(x == y):
+                return False
+        except (TypeError, ValueError):   # arrays (e.g. a volume's bounds)
+            if not np.array_equal(x, y):
+                return False
+    return True
+
+
+def validated(settings):
+    """``settings`` after its ``validate()`` (which checks every rule and normalises in place,
+    e.g. mode ↔ bounces), run only when needed: an object this function validated before and
+    whose values have not changed since is returned as it is, without a second check.
+
+    The settings of one bake are validated once: where they are built (the add-on's runner
+    before the extraction, a command line before the work) this is called, and each core job
+    constructor calls it again on the object it is given — a no-op for that validated object,
+    the one check for a raw one from the core API. A value changed after validation is
+    checked again."""
+    snap = getattr(settings, _VALIDATED, None)
+    if snap is not None and _same(snap, _values(settings)):
+        return settings
+    out = settings.validate()
+    object.__setattr__(out, _VALIDATED, copy.deepcopy(_values(out)))
+    return out

@@ -81,7 +81,7 @@ from .jobs import Pass
 from .log import Log
 from .raytrace import RayEngine
 from .result import ProductResult
-from .settings import Field, check_ranges, defaults
+from .settings import Field, check_ranges, defaults, validated
 
 KIND = "shadow_field"
 LABEL = "PRT shadow field"
@@ -227,7 +227,7 @@ class ShadowFieldBake(jobs.ChunkedJob):
                  name: str = "caster"):
         super().__init__()
         t0 = time.perf_counter()
-        self.settings = s = settings.validate()
+        self.settings = s = validated(settings)
         self.log = log if log is not None else Log()
         self.workers = s.workers
         self.name = name

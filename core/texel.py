@@ -60,7 +60,7 @@ from .points import make_points
 from .raytrace import RayEngine
 from .result import ProductResult
 from .scene import MeshInput, albedo_array
-from .settings import Field, check_ranges, defaults
+from .settings import Field, check_ranges, defaults, validated
 from .version import VERSION
 
 KIND = "sh_transfer_texel"
@@ -248,8 +248,8 @@ class TexelBake(jobs.ChunkedJob):
         super().__init__()
         t0 = time.perf_counter()
         self.log = log if log is not None else Log()
-        self.settings = settings.validate()
-        self.texel = (texel or TexelSettings()).validate()
+        self.settings = validated(settings)
+        self.texel = validated(texel or TexelSettings())
         self.workers = self.settings.workers
         if not targets:
             raise ValueError("nothing to bake: no texel target given")

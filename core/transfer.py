@@ -51,7 +51,7 @@ from .log import Log
 from .points import SamplePoints, concat_points, vertex_points
 from .result import ProductResult
 from .scene import MeshInput, PreparedScene, prepare as prepare_scene  # MeshInput: part of this module's API
-from .settings import Field, check_ranges, defaults
+from .settings import Field, check_ranges, defaults, validated
 
 KIND = "sh_transfer"
 LABEL = "PRT transfer"
@@ -215,7 +215,7 @@ class TransferBake(jobs.ChunkedJob):
         gather from the per-vertex transfer of the surfaces their rays hit. Results appear as
         ``result.arrays[target]["transfer"]`` (P, n², 3); a target must not be a mesh name."""
         super().__init__()
-        self.settings = settings.validate()
+        self.settings = validated(settings)
         self.log = log if log is not None else Log()
         self.workers = self.settings.workers
         t0 = time.perf_counter()

@@ -84,7 +84,7 @@ from .jobs import Pass
 from .log import Log
 from .result import ProductResult
 from .scene import PreparedScene, prepare as prepare_scene
-from .settings import Field, check_ranges, defaults
+from .settings import Field, check_ranges, defaults, validated
 
 KIND = "volume_sh"
 LABEL = "PRT probe volume"
@@ -349,7 +349,7 @@ class VolumeBake(jobs.ChunkedJob):
                  name: str = "volume"):
         super().__init__()
         t0 = time.perf_counter()
-        self.settings = s = settings.validate()
+        self.settings = s = validated(settings)
         self.log = log if log is not None else Log()
         self.workers = s.workers
         self.name = name

@@ -63,3 +63,42 @@ def test_every_product_declares_its_contract():
             assert f"``{key}``" in (mod.__doc__ or ""), f"{kind}: {key} undocumented in its docstring"
     with pytest.raises(ValueError, match="unknown bake product"):
         products.get("nope")
+
+
+def test_validated_checks_once_and_again_after_a_change(monkeypatch):
+    """core.settings.validated: a raw object is validated; the same object, unchanged, is not
+    checked again (the job constructor's call on the runner's validated settings); a value
+    changed afterwards is checked again, so a stale validation never lets a bad value through."""
+    calls = []
+    original = transfer.BakeSettings.validate
+
+    def validate(self):
+        calls.append(1)
+        return original(self)
+
+    monkeypatch.setattr(transfer.BakeSettings, "validate", validate)
+    s = settings.validated(transfer.BakeSettings(mode="interreflected"))
+    assert s.bounces == 1 and len(calls) == 1
+    assert settings.validated(s) is s and len(calls) == 1
+    s.bounces = 0
+    with pytest.raises(ValueError, match="needs bounces >= 1"):
+        settings.validated(s)
+    assert len(calls) == 2
+    assert s == transfer.BakeSettings(mode="interreflected", bounces=0)   # equality ignores the mark
+
+
+def test_a_core_job_validates_raw_settings_and_trusts_validated_ones(monkeypatch):
+    from tests.core import meshes
+
+    calls = []
+    original = transfer.BakeSettings.validate
+    monkeypatch.setattr(transfer.BakeSettings, "validate", lambda self: calls.append(1) or original(self))
+    v, f = meshes.grid(2, size=2.0)
+    m = transfer.MeshInput("g", v, f)
+    transfer.TransferBake([m], transfer.BakeSettings(order=2, samples=8))          # raw: the core API checks
+    assert len(calls) == 1
+    s = settings.validated(transfer.BakeSettings(order=2, samples=8))
+    transfer.TransferBake([m], s)
+    assert len(calls) == 2                                                          # built and checked once
+    with pytest.raises(ValueError, match="order"):
+        transfer.TransferBake([m], transfer.BakeSettings(order=0, samples=8))

@@ -30,6 +30,7 @@ from ....core import frames, sh, tangents, transfer
 from ....core import ldprt as core_ldprt
 from ....core.jobs import Progress
 from ....core.log import Log
+from ....core.settings import validated
 from ....core.version import VERSION
 from ... import extract
 from ...modal import StepsRunner
@@ -178,7 +179,7 @@ def check_lobes(lobes, iterations=None) -> core_ldprt.Settings:
     if iterations is not None:
         kw["iterations"] = iterations
     try:
-        return core_ldprt.Settings(**kw).validate()
+        return validated(core_ldprt.Settings(**kw))   # the FitJob takes it as it is
     except ValueError as ex:
         raise ValueError(f"LDPRT {ex}") from None
 

@@ -15,9 +15,10 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-from ....core import frames, transfer
+from ....core import frames
 from ....core import texel as core_texel
 from ....core.jobs import Progress
+from ....core.settings import validated
 from ... import extract, runner
 from ...storage import mesh_attributes
 from .. import sh_transfer
@@ -124,7 +125,7 @@ class TexelRunner(runner.BakeRunner):
         if unknown:
             raise ValueError(f"unknown texel setting(s): {', '.join(unknown)}")
         try:
-            self.texel = core_texel.TexelSettings(**texel).validate()
+            self.texel = validated(core_texel.TexelSettings(**texel))   # the one check
         except TypeError as ex:
             raise ValueError(str(ex)) from None
         self.texel_settings = {k: getattr(self.texel, k) for k in TEXEL_KEYS}
@@ -140,9 +141,8 @@ class TexelRunner(runner.BakeRunner):
         for name in self.receivers:
             self.uv_names[name] = uv_map_of(bpy.data.objects[name], uv_map).name
         self.uv_map = uv_map
-        core_settings = transfer.BakeSettings(**{"workers": runner._workers(), **self.settings}).validate()
         self._steps.close()
-        self._steps = self._texel_steps(core_settings)
+        self._steps = self._texel_steps(self.core_settings)   # validated once, by BakeRunner
 
     def _check_high(self, bpy, cage):
         if len(self.receivers) != 1:

@@ -13,6 +13,7 @@ import numpy as np
 
 from ....core import shadow_field
 from ....core.log import Log
+from ....core.settings import validated
 from ... import runner as bake_runner
 from ...modal import StepsRunner
 from . import writer as storage
@@ -56,7 +57,9 @@ class ShadowFieldRunner(StepsRunner):
         unknown = sorted(set(given) - fields)
         if unknown:
             raise ValueError(f"unknown {KIND} setting(s): {', '.join(unknown)}")
-        self.core_settings = shadow_field.ShadowFieldSettings(**{"workers": bake_runner._workers(), **given}).validate()
+        # the one check of this bake (the job takes the validated settings as they are)
+        self.core_settings = validated(
+            shadow_field.ShadowFieldSettings(**{"workers": bake_runner._workers(), **given}))
         self.settings = {k: getattr(self.core_settings, k) for k in ("order", "shells", "pca", "resolution", "samples")}
         if storage_mode not in ("packed", "file"):
             raise ValueError(f"shadow-field storage must be 'packed' or 'file', got {storage_mode!r}")

@@ -16,6 +16,7 @@ import bpy
 
 from ....core import volume as core_volume
 from ....core.jobs import Progress
+from ....core.settings import validated
 from ... import extract, runner, settings_props
 from . import object as volume_object
 from . import probe_lit
@@ -69,8 +70,8 @@ class VolumeRunner(runner.BakeRunner):
         self.view_layer.update()  # matrix_world after edits made since the last evaluation
         bounds, res = volume_object.grid(obj)
         given = dict(settings) if settings is not None else settings_from_object(obj)
-        self._checked(given, core_volume.FIELDS, lambda s: core_volume.VolumeSettings(
-            bounds=bounds, resolution=res, **{"workers": runner._workers(), **s}).validate())
+        self._checked(given, core_volume.FIELDS, lambda s: validated(core_volume.VolumeSettings(
+            bounds=bounds, resolution=res, **{"workers": runner._workers(), **s})))
         core_settings = self.core_settings
         self.storage = (storage or obj.prt_volume.storage).lower()
         if self.storage not in ("packed", "file"):
