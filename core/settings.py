@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
+import weakref
 from typing import Any, Iterable
 
 import numpy as np
@@ -130,11 +131,9 @@ def from_namespace(ns: argparse.Namespace, fields: Iterable[Field]) -> dict:
 
 
 # ---------------------------------------------------------------- validate once
-_VALIDATED = "_validated_as"   # the attribute validated() leaves: the field values it checked
-
-
-def _values(obj) -> dict:
-    return {k: v for k, v in vars(obj).items() if k != _VALIDATED}
+# id(settings) -> (weak reference, the values validated): kept beside the object, not in it, so
+# ``vars(settings)``, ``==`` and ``repr`` stay the dataclass's own
+_VALIDATED: dict = {}
 
 
 def _same(a: dict, b: dict) -> bool:
@@ -159,11 +158,14 @@ def validated(settings):
     The settings of one bake are validated once: where they are built (the add-on's runner
     before the extraction, a command line before the work) this is called, and each core job
     constructor calls it again on the object it is given — a no-op for that validated object,
-    the one check for a raw one from the core API. A value changed after validation is
-    checked again."""
-    snap = getattr(settings, _VALIDATED, None)
-    if snap is not None and _same(snap, _values(settings)):
+    the one check for a raw one from the core API. A value changed after validation (or a
+    copy) is checked again."""
+    mark = _VALIDATED.get(id(settings))
+    if mark is not None and mark[0]() is settings and _same(mark[1], vars(settings)):
         return settings
     out = settings.validate()
-    object.__setattr__(out, _VALIDATED, copy.deepcopy(_values(out)))
+    key = id(out)
+    if key not in _VALIDATED or _VALIDATED[key][0]() is not out:
+        weakref.finalize(out, _VALIDATED.pop, key, None)
+    _VALIDATED[key] = (weakref.ref(out), copy.deepcopy(vars(out)))
     return out

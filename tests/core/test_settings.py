@@ -84,7 +84,8 @@ def test_validated_checks_once_and_again_after_a_change(monkeypatch):
     with pytest.raises(ValueError, match="needs bounces >= 1"):
         settings.validated(s)
     assert len(calls) == 2
-    assert s == transfer.BakeSettings(mode="interreflected", bounces=0)   # equality ignores the mark
+    # the mark is kept beside the object: equality and Type(**vars(s)) stay the dataclass's
+    assert transfer.BakeSettings(**vars(s)) == s == transfer.BakeSettings(mode="interreflected", bounces=0)
 
 
 def test_a_core_job_validates_raw_settings_and_trusts_validated_ones(monkeypatch):
