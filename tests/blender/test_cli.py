@@ -157,7 +157,10 @@ def test_cli_options_are_the_published_ones(cli):
     published = {"--bounces", "--cage", "--in-place", "--ldprt", "--margin", "--mode", "--objects", "--order",
                  "--order-in", "--output", "--preview", "--probe-lit", "--probe-lit-mode", "--render",
                  "--resolution", "--samples", "--sampling", "--seed", "--selected-to-active", "--supersample",
-                 "--surface-samples", "--target", "--texel-storage", "--uv", "--volume", "--volume-storage"}
+                 "--surface-samples", "--target", "--texel-storage", "--uv", "--volume", "--volume-storage",
+                 "--overlap",                                       # texel UV overlap policy (issue 16)
+                 "--export", "--engine", "--transfer-layout",       # engine exports (issue 18)
+                 "--shadow-caster"}                                 # shadow fields (issue 19)
     parser = cli.build_parser()
     options = {o for a in parser._actions for o in a.option_strings if o.startswith("--") and o != "--help"}
     assert options == published
