@@ -16,6 +16,13 @@ this machine); only how a pass's chunks are worked changes (:class:`_Mapper`):
   ``info`` travels. A later pass whose item names it runs where it is. If that worker dies,
   Dask recomputes the lost task from its inputs (lineage), which gives the same bytes: the
   chunk work is a pure function of (state, round data, chunk).
+- **Lost for good, made again.** Scattered data has no lineage, and Dask's active memory
+  manager drops broadcast copies down to one: when the last copy of the state or of a round's
+  data dies with its worker, Dask forgets it and cancels every task built on it. Each group of
+  chunks keeps its recipe (:class:`_Made`); a group whose result is cancelled has its lost
+  scattered data sent again from this machine and is resubmitted, with the groups whose held
+  hit records it reads if those were lost too (:meth:`_Mapper._result`, at most
+  :data:`RETRIES` times, then one :class:`ClusterError` line).
 - **Ordered, bounded.** At most ``2 × (worker threads) + 1`` chunk tasks in flight; outputs
   come back in chunk order, so the reduce on this machine — and the file — is the local one.
 - **Progress and Ctrl-C** as for a local bake: :class:`core.jobs.Progress` after each chunk;
@@ -31,6 +38,7 @@ numpy, embreex and trimesh (and ``distributed``).
 from __future__ import annotations
 
 import collections
+import concurrent.futures as cf
 import dataclasses
 import functools
 import hashlib
@@ -314,13 +322,47 @@ def _light(outs):
 
 
 class _Remote(jobs.Held):
-    """A held output part on the cluster: field ``field`` of output ``index`` of ``future``."""
+    """A held output part on the cluster: field ``field`` of output ``index`` of the task
+    ``made`` (its current future: :attr:`future`, which changes when the task is resubmitted)."""
 
-    __slots__ = ("future", "index", "field")
+    __slots__ = ("made", "index", "field")
 
-    def __init__(self, info, future, index, field):
+    def __init__(self, info, made, index, field):
         super().__init__(None, info)
-        self.future, self.index, self.field = future, index, field
+        self.made, self.index, self.field = made, index, field
+
+    @property
+    def future(self):
+        return self.made.full
+
+
+# Future states after which Dask will not bring a task's result back by itself: its scattered
+# inputs were lost with every worker holding them (Dask forgets the data and cancels every
+# task built on it), or a gather of a dead worker's key ended in a cancel.
+_GONE = ("cancelled", "lost")
+RETRIES = 4  # resubmissions of one group of chunks after Dask lost it, before giving up
+
+
+class _Shared:
+    """Data this client scattered (a job's state, a pass's round data): its value stays here, so
+    it can be scattered again when Dask lost every copy (scattered data has no lineage)."""
+
+    __slots__ = ("value", "future")
+
+    def __init__(self, value, future):
+        self.value, self.future = value, future
+
+
+class _Made:
+    """A submitted group of chunks and how to make it again: every input is a pure function of
+    the shipped state, the round data and the chunks (``items``), so a resubmission gives the
+    same bytes. ``deps`` are the groups whose held outputs (hit records) it reads."""
+
+    __slots__ = ("stage", "state", "func", "args", "items", "deps", "full", "light")
+
+    def __init__(self, stage, state, func, args, items, deps):
+        self.stage, self.state, self.func, self.args, self.items, self.deps = stage, state, func, args, items, deps
+        self.full = self.light = None
 
 
 def remote_form(work):
@@ -349,9 +391,10 @@ class _Mapper:
         self.states = {}  # id(job) -> (job, its scattered state)
         self.futures = []  # everything this run made, cancelled/released at the end
         self.remote_passes = 0
+        self.closed = False
         # Serial parts of a cluster run (seconds, bytes), for job.timings and the bench model.
         self.stats = {"ship_state_s": 0.0, "ship_state_bytes": 0, "broadcast_s": 0.0, "broadcast_bytes": 0,
-                      "tasks": 0}
+                      "tasks": 0, "resubmitted": 0, "rescattered": 0}
 
     def __call__(self, ps: jobs.Pass, local_outputs):
         form = remote_form(ps.work) if ps.parallel else None
@@ -368,24 +411,87 @@ class _Mapper:
         got = self.states.get(id(job))
         if got is None:
             t0 = time.perf_counter()
-            fut = self.client.scatter(job, broadcast=True, hash=False, direct=True)
+            fut = self._scatter(job)
             self.stats["ship_state_s"] += time.perf_counter() - t0
             self.stats["ship_state_bytes"] += _nbytes(job)
-            self.futures.append(fut)
-            got = self.states[id(job)] = (job, fut)
+            got = self.states[id(job)] = (job, _Shared(job, fut))
         return got[1]
 
-    def _outputs(self, ps, job, func, shared):
+    def _scatter(self, value):
+        fut = self.client.scatter(value, broadcast=True, hash=False, direct=True)
+        self.futures.append(fut)
+        return fut
+
+    def _alive(self, shared: _Shared):
+        """``shared`` scattered again if Dask lost every copy of it (its workers died)."""
+        if shared.future.status in _GONE:
+            shared.future = self._scatter(shared.value)
+            self.stats["rescattered"] += 1
+
+    def _submit(self, made: _Made, light: bool = True):
         c = self.client
+        state = None if made.state is None else made.state.future
+        args = [a.future if isinstance(a, _Shared) else a for a in made.args]
+        deps = [d.full for d in made.deps]
+        made.full = c.submit(_task, state, made.func, args, made.items, *deps, pure=False,
+                             key=f"prt-{made.stage}-{_uid()}")
+        self.futures.append(made.full)
+        if light:
+            made.light = c.submit(_light, made.full, pure=False, key=f"prt-{made.stage}-out-{_uid()}")
+            self.futures.append(made.light)
+        self.stats["tasks"] += 1
+
+    def _revive(self, made: _Made, light: bool, seen: set):
+        """Submit ``made`` again after Dask lost it, and before it what it reads that was lost
+        too: scattered state or round data (scattered again from this machine's copy) and the
+        groups whose held hit records it reads (recomputed from their own inputs: the records
+        are never assumed to survive their worker)."""
+        if id(made) in seen:
+            return
+        seen.add(id(made))
+        for shared in [made.state] + list(made.args):
+            if isinstance(shared, _Shared):
+                self._alive(shared)
+        for d in made.deps:
+            if d.full.status in _GONE:
+                self._revive(d, False, seen)
+        self._submit(made, light)
+        self.stats["resubmitted"] += 1
+
+    def _result(self, made: _Made):
+        """The light outputs of ``made``; when Dask gave the group up (a cancel after its inputs
+        or result were lost with a worker), it is resubmitted, at most :data:`RETRIES` times.
+        A task's own error (and Dask's ``KilledWorker``) is raised as it is."""
+        for attempt in range(RETRIES + 1):
+            try:
+                return made.light.result()
+            except Exception as ex:
+                lost = made.light.status in _GONE or (
+                    made.light.status != "error" and isinstance(ex, (cf.CancelledError, OSError)))
+                if not lost or self.closed:
+                    raise
+                if attempt == RETRIES:
+                    n = RETRIES + 1
+                    raise ClusterError(f"chunks of the {made.stage!r} pass were lost with their workers {n} "
+                                       f"time{'s' if n > 1 else ''} ({type(ex).__name__}: {ex}); the workers "
+                                       "may be crashing or unreachable: see their logs") from None
+            time.sleep(0.1 * attempt)  # let the scheduler see the death before resubmitting
+            try:
+                self._revive(made, True, set())
+            except TimeoutError:
+                raise ClusterError(f"chunks of the {made.stage!r} pass were lost with their workers and no "
+                                   "worker came back to take them: start workers (`dask worker tcp://HOST:8786`)"
+                                   ) from None
+
+    def _outputs(self, ps, job, func, shared):
         state = self._state(job)
         args, sent = [], []
         for a in shared:  # the round's data: sent once, every chunk of the pass reads it
             if isinstance(a, np.ndarray) or (a is not None and not isinstance(a, (int, float, str, bool))):
                 t0 = time.perf_counter()
                 self.stats["broadcast_bytes"] += _nbytes(a)
-                a = c.scatter(a, broadcast=True, hash=False, direct=True)
+                a = _Shared(a, self._scatter(a))
                 self.stats["broadcast_s"] += time.perf_counter() - t0
-                self.futures.append(a)
                 sent.append(a)
             args.append(a)
         stage = ps.stage.replace(" ", "-").replace("/", "of")
@@ -399,19 +505,17 @@ class _Mapper:
                     plain = []
                     for x in item:
                         if isinstance(x, _Remote):
-                            d = index.setdefault(x.future.key, len(deps))
+                            d = index.setdefault(id(x.made), len(deps))
                             if d == len(deps):
-                                deps.append(x.future)
+                                deps.append(x.made)
                             plain.append(_Slot((d, x.index, x.field)))
                         else:
                             plain.append(x)
                     item = tuple(plain)
                 plain_items.append(item)
-            full = c.submit(_task, state, func, args, plain_items, *deps, pure=False, key=f"prt-{stage}-{_uid()}")
-            light = c.submit(_light, full, pure=False, key=f"prt-{stage}-out-{_uid()}")
-            self.futures += [full, light]
-            self.stats["tasks"] += 1
-            return full, light
+            made = _Made(stage, state, func, args, plain_items, deps)
+            self._submit(made)
+            return made
 
         queue = collections.deque()
         it = iter(groups)
@@ -422,9 +526,10 @@ class _Mapper:
                 if len(queue) >= self.depth:
                     break
             while queue:
-                full, light = queue.popleft()
-                outs = light.result()
-                light.release()
+                made = queue[0]
+                outs = self._result(made)
+                queue.popleft()
+                made.light.release()
                 nxt = next(it, _END)
                 if nxt is not _END:
                     queue.append(submit(nxt))
@@ -432,19 +537,19 @@ class _Mapper:
                 for i, out in enumerate(outs):
                     if isinstance(out, tuple) and any(isinstance(x, jobs.Held) for x in out):
                         held = True
-                        fields = [_Remote(x.info, full, i, k) if isinstance(x, jobs.Held) else x
+                        fields = [_Remote(x.info, made, i, k) if isinstance(x, jobs.Held) else x
                                   for k, x in enumerate(out)]
                         out = type(out)._make(fields) if hasattr(type(out), "_make") else tuple(fields)
                     yield out
                 if not held:
-                    full.release()  # nothing of it is read later
+                    made.full.release()  # nothing of it is read later
                 any_held |= held
             if not any_held:  # no output of the pass needs the round data to be recomputed
                 for a in sent:
-                    a.release()
+                    a.future.release()
         finally:
             if queue:  # cancelled, interrupted or failed: stop the rest of the pass
-                c.cancel([f for pair in queue for f in pair], force=True)
+                self.client.cancel([f for m in queue for f in (m.full, m.light) if f is not None], force=True)
 
     def _groups(self, ps) -> list:
         """The pass's items cut into runs of consecutive chunks, one task each: about
@@ -485,6 +590,7 @@ class _Mapper:
         return groups
 
     def close(self):
+        self.closed = True  # from here a cancelled future is ours: never resubmitted
         if self.futures:
             try:
                 self.client.cancel(self.futures, force=True)

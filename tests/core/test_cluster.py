@@ -7,6 +7,7 @@ import json
 import os
 import signal
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -78,28 +79,106 @@ def test_transfer_with_bounces_equals_the_local_bake(dask):
     assert res.metadata["rays"] == local.metadata["rays"] > 0
 
 
-def test_a_worker_killed_mid_bake_gives_the_same_bytes(dask):
-    """The worker process holding the most hit records is SIGKILLed in the first bounce round:
-    its running tasks and its held records are recomputed elsewhere (its nanny restarts it,
-    the upload plugin gives the new process the code)."""
-    _, client = dask
-    local = jobs.run(transfer.TransferBake(scene(20), bounce_settings(chunk_rays=1 << 10)))
+@pytest.fixture(scope="module")
+def kill_reference():
+    return jobs.run(transfer.TransferBake(scene(20), bounce_settings(chunk_rays=1 << 10)))
+
+
+def kill(client, which):
+    """SIGKILL the worker processes at the addresses ``which`` (their nannies restart them)."""
     pids = client.run(os.getpid)
+    for w in which:
+        os.kill(pids[w], signal.SIGKILL)
+    return list(which)
+
+
+def most_hit_records(client):
+    held = {w: [k for k in keys if str(k).startswith("prt-trace-")] for w, keys in client.has_what().items()}
+    return max(held, key=lambda w: len(held[w]))
+
+
+# When the kill happens: (progress stage it waits for, how many of its chunks first, whom).
+KILLS = {
+    "during the trace": ("trace", 3, "busiest"),
+    "in bounce round 1": ("bounce 1", 1, "busiest"),  # the holder of most hit records
+    "in bounce round 2": ("bounce 2", 1, "busiest"),
+    "right before a gather": ("bounce 1", 1, "gather"),  # a finished result's worker, then gather it
+    # Dask's active memory manager drops the broadcast copies down to one: the state's holder
+    # dies with the only copy (a loaded machine's flake: FutureCancelledError in a gather)
+    "with the only copy of the state": ("bounce 1", 2, "state"),
+    "every worker at once": ("bounce 1", 2, "all"),  # the scattered state and round data are lost too
+}
+
+
+@pytest.mark.parametrize("moment", list(KILLS))
+def test_a_worker_killed_mid_bake_gives_the_same_bytes(dask, kill_reference, moment, monkeypatch):
+    """Workers are SIGKILLed at several moments of a bake with bounces: their running tasks, the
+    hit records they held (jobs.Held), the results not yet gathered and, when every worker dies,
+    the scattered state and round data are all recomputed or sent again (their nannies restart
+    them; the upload plugin gives the new processes the code), and the arrays equal the local
+    bake's bit for bit."""
+    _, client = dask
+    client.wait_for_workers(2, timeout=60)
+    stage, after, whom = KILLS[moment]
+    killed, seen = [], []
+
+    def progress(p):
+        seen.append(p.stage)
+        if killed or sum(s.startswith(stage) for s in seen) < after:
+            return
+        if whom == "busiest":
+            victim = most_hit_records(client)
+            assert client.has_what()[victim], "the victim holds data of the bake"
+            killed.extend(kill(client, [victim]))
+        elif whom == "state":
+            client.amm.run_once()
+            holders = [w for k, ws in client.who_has().items() if str(k).startswith("TransferBake-") for w in ws]
+            killed.extend(kill(client, holders[:1]))
+        elif whom == "all":
+            killed.extend(kill(client, list(client.run(os.getpid))))
+        else:
+            armed.append(True)
+
+    armed = []
+    if whom == "gather":
+        result = distributed.Future.result
+
+        def gather_after_kill(fut, *a, **kw):
+            if armed and not killed and "-out-" in str(fut.key):
+                while fut.status == "pending":  # finished: the client knows where it is...
+                    time.sleep(0.002)
+                killed.extend(kill(client, client.who_has(fut)[fut.key]))  # ...and that worker dies
+            return result(fut, *a, **kw)
+        monkeypatch.setattr(distributed.Future, "result", gather_after_kill)
+
+    job = transfer.TransferBake(scene(20), bounce_settings(chunk_rays=1 << 10))
+    res = cluster.run(job, client, progress=progress)
+    monkeypatch.undo()
+    assert killed, f"no worker was killed {moment}"
+    assert_same_result(kill_reference, res)
+    if whom == "all":  # Dask forgot the scattered data: sent again from here, the lost groups resubmitted
+        assert job.timings["cluster_rescattered"] >= 1 and job.timings["cluster_resubmitted"] >= 1
+    assert not client.futures, "every future of the bake was released"
+    client.wait_for_workers(2, timeout=60)  # the nannies brought them back, for the next tests
+
+
+def test_a_bake_lost_more_often_than_the_retries_is_one_clear_error(dask, monkeypatch):
+    _, client = dask
+    client.wait_for_workers(2, timeout=60)
+    monkeypatch.setattr(cluster, "RETRIES", 0)  # the first loss is already one too many
     killed = []
 
     def progress(p):
         if p.stage.startswith("bounce 1") and not killed:
-            held = {w: [k for k in keys if str(k).startswith("prt-trace-")] for w, keys in client.has_what().items()}
-            victim = max(pids, key=lambda w: len(held.get(w, ())))
-            assert held[victim], "the victim holds hit records of the trace pass"
-            os.kill(pids[victim], signal.SIGKILL)
-            killed.append(victim)
+            killed.extend(kill(client, list(client.run(os.getpid))))
 
     job = transfer.TransferBake(scene(20), bounce_settings(chunk_rays=1 << 10))
-    res = cluster.run(job, client, progress=progress)
-    assert killed
-    assert_same_result(local, res)
-    client.wait_for_workers(2, timeout=60)  # the nanny brought it back, for the next tests
+    with pytest.raises(cluster.ClusterError, match=r"^chunks of the 'bounce-1of2' pass were lost with their "
+                       r"workers 1 time \(FutureCancelledError: .*see their logs$") as ex:
+        cluster.run(job, client, progress=progress)
+    assert "\n" not in str(ex.value) and job.result is None
+    assert not client.futures
+    client.wait_for_workers(2, timeout=60)
 
 
 def test_volume_equals_the_local_bake(dask):
