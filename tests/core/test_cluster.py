@@ -181,6 +181,30 @@ def test_a_bake_lost_more_often_than_the_retries_is_one_clear_error(dask, monkey
     client.wait_for_workers(2, timeout=60)
 
 
+def test_ctrl_c_while_lost_chunks_are_resubmitted_cancels_every_task(dask, monkeypatch):
+    _, client = dask
+    client.wait_for_workers(2, timeout=60)
+    revive, killed, revived = cluster._Mapper._revive, [], []
+
+    def revive_then_ctrl_c(self, *a):
+        revive(self, *a)  # the lost data scattered again, the lost groups resubmitted...
+        revived.append(self.stats["resubmitted"])
+        raise KeyboardInterrupt  # ...and Ctrl-C right then
+
+    monkeypatch.setattr(cluster._Mapper, "_revive", revive_then_ctrl_c)
+
+    def progress(p):
+        if p.stage.startswith("bounce 1") and not killed:
+            killed.extend(kill(client, list(client.run(os.getpid))))
+
+    job = transfer.TransferBake(scene(20), bounce_settings(chunk_rays=1 << 10))
+    with pytest.raises(KeyboardInterrupt):
+        cluster.run(job, client, progress=progress)
+    assert killed and revived and revived[0] >= 1
+    assert job.result is None and not client.futures, "the resubmitted futures were cancelled too"
+    client.wait_for_workers(2, timeout=60)
+
+
 def test_volume_equals_the_local_bake(dask):
     _, client = dask
     # bounces=2: the surfaces' interreflected transfer bake runs first, then probes and offsets
