@@ -449,14 +449,19 @@ class _Mapper:
         if id(made) in seen:
             return
         seen.add(id(made))
+        self._inputs(made, seen)
+        self._submit(made, light)
+        self.stats["resubmitted"] += 1
+
+    def _inputs(self, made: _Made, seen: set):
+        """What ``made`` reads, alive: scattered data sent again, lost groups resubmitted (also
+        before a group's first submission: its trace groups may have been lost meanwhile)."""
         for shared in [made.state] + list(made.args):
             if isinstance(shared, _Shared):
                 self._alive(shared)
         for d in made.deps:
             if d.full.status in _GONE:
                 self._revive(d, False, seen)
-        self._submit(made, light)
-        self.stats["resubmitted"] += 1
 
     def _result(self, made: _Made):
         """The light outputs of ``made``; when Dask gave the group up (a cancel after its inputs
@@ -514,6 +519,7 @@ class _Mapper:
                     item = tuple(plain)
                 plain_items.append(item)
             made = _Made(stage, state, func, args, plain_items, deps)
+            self._inputs(made, set())
             self._submit(made)
             return made
 
