@@ -424,9 +424,23 @@ class _Mapper:
 
     def _alive(self, shared: _Shared):
         """``shared`` scattered again if Dask lost every copy of it (its workers died)."""
-        if shared.future.status in _GONE:
-            shared.future = self._scatter(shared.value)
-            self.stats["rescattered"] += 1
+        if shared.future.status not in _GONE:
+            return
+        for attempt in range(RETRIES + 1):
+            # Let the scheduler see the deaths first: a scatter to a worker it still lists waits
+            # for the connect timeout (measured: 60 s) or fails with CommClosedError.
+            time.sleep(0.25 * (attempt + 1))
+            try:
+                shared.future = self._scatter(shared.value)
+                break
+            except TimeoutError:  # no running worker within the client's timeout
+                raise ClusterError("the bake's data was lost with its workers and no worker came back to take "
+                                   "it: start workers (`dask worker tcp://HOST:8786`)") from None
+            except OSError as ex:  # a worker it was sent to died meanwhile
+                if attempt == RETRIES:
+                    raise ClusterError(f"cannot send the bake's data to the workers again ({type(ex).__name__}: "
+                                       f"{ex}); the workers may be crashing or unreachable: see their logs") from None
+        self.stats["rescattered"] += 1
 
     def _submit(self, made: _Made, light: bool = True):
         c = self.client
@@ -481,12 +495,7 @@ class _Mapper:
                                        f"time{'s' if n > 1 else ''} ({type(ex).__name__}: {ex}); the workers "
                                        "may be crashing or unreachable: see their logs") from None
             time.sleep(0.1 * attempt)  # let the scheduler see the death before resubmitting
-            try:
-                self._revive(made, True, set())
-            except TimeoutError:
-                raise ClusterError(f"chunks of the {made.stage!r} pass were lost with their workers and no "
-                                   "worker came back to take them: start workers (`dask worker tcp://HOST:8786`)"
-                                   ) from None
+            self._revive(made, True, set())
 
     def _outputs(self, ps, job, func, shared):
         state = self._state(job)
