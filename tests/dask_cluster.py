@@ -20,6 +20,9 @@ class Cluster:
         self.dir.mkdir(parents=True, exist_ok=True)
         self.procs = []
         env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+        # A gather or copy from a just-killed worker waits this long before Dask gives up on it
+        # (default 30 s): the kill tests stay short; 10 s is ample for 127.0.0.1 under load.
+        env.setdefault("DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT", "10s")
         self.env = env
         sched_file = self.dir / "scheduler.json"
         self._start([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
