@@ -93,4 +93,5 @@ def test_every_writer_follows_the_one_write_signature(addon):
         params = list(inspect.signature(p.writer.write).parameters.values())
         assert [q.name for q in params[:2]] == ["obj", "inp"], (kind, params)
         assert len(params) >= 4 and all(q.default is inspect.Parameter.empty for q in params[:4]), (kind, params)
-        assert all(q.default is not inspect.Parameter.empty for q in params[4:]), (kind, params)
+        assert all(q.default is not inspect.Parameter.empty or q.kind is q.VAR_KEYWORD   # **options: as the protocol
+                   for q in params[4:]), (kind, params)
